@@ -156,3 +156,53 @@ def test_missing_manifest_and_short_run_are_clear(tmp_path):
     del logs[("2", "B", 0)]
     with pytest.raises(ValueError, match="no log for source 1"):
         build_dataset(spec, logs, "1.25")
+
+
+def test_a_source_under_delay_names_its_run_and_link():
+    delayed = SourceSpec(operator="1", track="B", start_s=5.0, duration_s=20.0,
+                         case="predicted", run_delay="1.25", predictor="pilstm")
+    assert delayed.run_key == ("1", "B", 0, "predicted", "1.25", "pilstm")
+    assert SourceSpec(operator="1", track="B", start_s=5.0, duration_s=20.0).run_key == (
+        "1", "B", 0)
+    with pytest.raises(ValueError, match="run_delay is required"):
+        SourceSpec(operator="1", track="B", start_s=5.0, duration_s=20.0, case="delayed")
+    with pytest.raises(ValueError, match="meaningless for an ideal"):
+        SourceSpec(operator="1", track="B", start_s=5.0, duration_s=20.0, run_delay="1.25")
+    with pytest.raises(ValueError, match="link_delay"):
+        SourceSpec(operator="1", track="B", start_s=5.0, duration_s=20.0, link_delay="soon")
+
+
+def test_link_delay_of_a_source_sets_its_replay():
+    # The same log replayed over 1.25 s and, for the second source, over a 0.5 s link: its
+    # delayed column is the log 5 ticks back instead of 13.
+    base = dict(operator="1", track="A", start_s=3.0, duration_s=20.0)
+    spec = DatasetSpec(train=(SourceSpec(**base), SourceSpec(**base, link_delay="0.5")),
+                       tests=())
+    data = build_dataset(spec, synthetic_logs(spec), "1.25", seed=0)
+    log = synthetic_logs(spec)[("1", "A", 0)]
+    rows = data.rows("x_mv", "train")
+    for source, lag in ((0, DELAY_TICKS), (1, 5)):
+        mine = rows["source"] == source
+        ticks = np.rint(rows["t_s"][mine] / 0.1).astype(int)
+        np.testing.assert_allclose(rows["x_delayed"][mine], log["x_mv"][ticks - lag])
+
+
+def test_dataset_command_simulates_runs_under_delay(tmp_path):
+    from delaycomp.cli import main
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(
+        '[[train]]\noperator = "1"\ntrack = "C"\nstart_s = 5.0\nduration_s = 20.0\n'
+        'case = "delayed"\nrun_delay = "1.25"\n'
+        '[[train]]\noperator = "1"\ntrack = "C"\nstart_s = 5.0\nduration_s = 20.0\n'
+        'case = "predicted"\nrun_delay = "1.25"\npredictor = "conv"\n'
+        '[[train]]\noperator = "1"\ntrack = "C"\nstart_s = 5.0\nduration_s = 20.0\n'
+        '[[tests]]\noperator = "1"\ntrack = "C"\nstart_s = 5.0\nduration_s = 5.0\n')
+    assert main(["dataset", "--out", str(tmp_path / "d"), "--spec", str(spec)]) == 0
+    data = read_dataset(tmp_path / "d")
+    commands = [data.rows("x_mw", "train")["x"][data.rows("x_mw", "train")["source"] == k]
+                for k in range(3)]
+    # Three different runs of the same operator and track: under delay they steer otherwise.
+    assert not np.allclose(commands[0], commands[2])
+    assert not np.allclose(commands[1], commands[2])
+    assert [s["case"] for s in data.manifest["sources"][:3]] == ["delayed", "predicted", "ideal"]

@@ -1,8 +1,9 @@
 """``delaycomp dataset | train | train-all | tune``: data sets and learned predictors.
 
-- ``dataset --out DIR [--spec FILE] [--delay 1.25] [--seed N] [--synthetic]``: run the
-  ideal-case simulator for every run the spec names (default: the paper protocol,
-  :class:`~delaycomp.data.datasets.DatasetSpec`), replay them over the delayed link with the
+- ``dataset --out DIR [--spec FILE] [--delay 1.25] [--seed N] [--synthetic] [--models DIR]``:
+  run the simulator for every run the spec names (default: the paper protocol, ideal runs,
+  :class:`~delaycomp.data.datasets.DatasetSpec`; a source may name a delayed or predicted run,
+  whose learned predictor reads ``--models``), replay them over the delayed link with the
   conventional predictor and write the Parquet data set. ``--synthetic`` uses stand-in signals
   instead of the simulator (smoke runs).
 - ``train --variable V --arch lstm|gru|lstm_gru --data DIR --out DIR [--lambda L]
@@ -29,7 +30,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from delaycomp.cli import _args
-from delaycomp.cli._checks import out_dir, out_file
+from delaycomp.cli._checks import out_dir, out_file, predictor_options
 from delaycomp.config import load_toml, validate
 from delaycomp.data.datasets import (
     DatasetSpec,
@@ -66,6 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=_args.seed, default=0, help="seed of the link's random draws")
     p.add_argument("--synthetic", action="store_true",
                    help="stand-in signals instead of simulator runs (smoke test)")
+    p.add_argument("--models", type=Path, default=None,
+                   help="trained model folder for the learned predictors of predicted runs")
     p.set_defaults(func=_dataset)
 
     p = subparsers.add_parser("train", help="train one learned predictor")
@@ -113,15 +116,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_tune_conv)
 
 
-def _simulated_logs(spec: DatasetSpec) -> dict:
+def _simulated_logs(spec: DatasetSpec, options: dict[str, dict]) -> dict:
+    """The simulator log of every run the spec's sources name, by run key."""
     from delaycomp.evaluate.episodes import run_episode
+    from delaycomp.sim.channel import parse_delay
     from delaycomp.sim.episode import EpisodeConfig
 
-    keys = list(dict.fromkeys(src.run_key for _, src in spec.sources()))
+    runs = {src.run_key: src for _, src in spec.sources()}
     logs = {}
-    for operator, track, seed in tqdm(keys, desc="simulating runs", unit="run"):
-        config = EpisodeConfig.make(track=track, operator=operator, case="ideal", seed=seed)
-        logs[(operator, track, seed)] = run_episode(config).log
+    for key, src in tqdm(runs.items(), desc="simulating runs", unit="run"):
+        delayed = src.case != "ideal"
+        config = EpisodeConfig.make(
+            delay=parse_delay(src.run_delay) if delayed else None, track=src.track,
+            operator=src.operator, case=src.case, seed=src.seed, predictor=src.predictor,
+            predictor_options=options.get(src.predictor, {}))
+        logs[key] = run_episode(config).log
     return logs
 
 
@@ -131,7 +140,10 @@ def _dataset(args: argparse.Namespace) -> int:
     out_dir(args.out)
     spec = load_toml(args.spec, DatasetSpec) if args.spec else DatasetSpec()
     parse_delay(args.delay)  # fail fast, before the runs are simulated
-    logs = synthetic_logs(spec, args.seed) if args.synthetic else _simulated_logs(spec)
+    predicted = sorted({s.predictor for _, s in spec.sources() if s.case == "predicted"})
+    options = predictor_options(predicted, args.models, option="--spec predictor")
+    logs = (synthetic_logs(spec, args.seed) if args.synthetic
+            else _simulated_logs(spec, options))
     dataset = build_dataset(spec, logs, args.delay, args.seed)
     write_dataset(args.out, dataset)
     sizes = ", ".join(f"{k} {v}" for k, v in dataset.manifest["split"].items())

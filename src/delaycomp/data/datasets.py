@@ -49,12 +49,12 @@ import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from delaycomp.config import ConfigError, StrictModel
 from delaycomp.predict.conventional import FEATURE_NAMES, ConventionalPredictor
@@ -108,6 +108,14 @@ _Std = Annotated[float, Field(gt=0.0)]
 class SourceSpec(StrictModel):
     """One slice of one simulated run.
 
+    By default the run is ideal (undelayed), as in the paper's data. A run under delay
+    (``case = "delayed"`` or ``"predicted"``, links with ``run_delay``) shows what operators do
+    in the loop the predictors serve: they over-steer under delay, and a predictor in the loop
+    changes how they drive (closed-loop data aggregation, DAgger: Ross et al. 2011, AISTATS,
+    "A reduction of imitation learning and structured prediction to no-regret online
+    learning"). Either way the run's coupling variables *as sent* are the series replayed
+    (the targets are the undelayed values).
+
     Attributes
     ----------
     operator : str
@@ -120,6 +128,15 @@ class SourceSpec(StrictModel):
         Start of the slice in the run, s (leave the predictor's warm-up out: > two delays).
     duration_s : float
         Length of the slice, s.
+    case : {"ideal", "delayed", "predicted"}
+        The closed-loop case of the run.
+    run_delay : str or None
+        Delay of the run's links (command-line form, e.g. ``"1.25"``); required unless ideal.
+    predictor : str
+        Predictor of a ``predicted`` run (learned ones read the data set's ``--models``).
+    link_delay : str or None
+        Delay of the replay link for this slice (default: the data set's delay), so one data
+        set can mix delays.
     """
 
     operator: str = Field(min_length=1)
@@ -127,11 +144,32 @@ class SourceSpec(StrictModel):
     seed: int = 0
     start_s: float = Field(ge=0.0, le=MAX_RUN_S)
     duration_s: float = Field(gt=0.0, le=MAX_RUN_S)
+    case: Literal["ideal", "delayed", "predicted"] = "ideal"
+    run_delay: str | None = None
+    predictor: str = "conv"
+    link_delay: str | None = None
+
+    @model_validator(mode="after")
+    def _delays(self) -> SourceSpec:
+        if (self.case == "ideal") != (self.run_delay is None):
+            raise ValueError("run_delay is required for a delayed or predicted run and "
+                             "meaningless for an ideal one")
+        for name in ("run_delay", "link_delay"):
+            value = getattr(self, name)
+            if value is not None:
+                try:
+                    parse_delay(value)
+                except ValueError as exc:
+                    raise ValueError(f"{name}: {exc}") from None
+        return self
 
     @property
-    def run_key(self) -> tuple[str, str, int]:
-        """``(operator, track, seed)``: the key of this source's log in ``logs_by_run``."""
-        return (self.operator, self.track, self.seed)
+    def run_key(self) -> tuple:
+        """Key of this source's log in ``logs_by_run``: ``(operator, track, seed)`` for an
+        ideal run (the key of the reproduce pipeline's ideal logs), with ``(case, run_delay,
+        predictor)`` appended otherwise."""
+        key = (self.operator, self.track, self.seed)
+        return key if self.case == "ideal" else (*key, self.case, self.run_delay, self.predictor)
 
 
 def _train(operator: str, track: str, start_s: float = 3.0) -> SourceSpec:
@@ -421,7 +459,8 @@ def build_dataset(
             predictor = ConventionalPredictor(variable, gains="paper")  # the paper's x_p
             gains[variable] = {"alpha": predictor.alpha, "beta": predictor.beta}
             direction = 0 if direction_of(variable) == "forward" else 1
-            res = replay(t, np.asarray(log[variable], dtype=float), variable, delay_spec,
+            res = replay(t, np.asarray(log[variable], dtype=float), variable,
+                         delay_spec if src.link_delay is None else parse_delay(src.link_delay),
                          predictor, np.random.SeedSequence(seed, spawn_key=(k, direction)))
             col = columns[variable]
             col["segment"].append(segment)

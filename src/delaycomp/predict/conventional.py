@@ -95,7 +95,7 @@ class _PredictorsFile(StrictModel):
     conv: _ConvSection
     conv_paper: _ConvSection
     guard: GuardParams = GuardParams()  # read by delaycomp.predict.guards
-    robust: dict[str, Any] = {}  # read (and checked) by delaycomp.predict.robust
+    combination: dict[str, Any] = {}  # read (and checked) by delaycomp.predict.combination
 
 
 #: Which gains: ``tuned`` (``[conv]`` of ``predictors.toml``, found by

@@ -1,0 +1,227 @@
+"""Self-checking predictors: each estimate is a forecast combination of the predictor and the
+delayed value, weighted by how well each did on the samples that have since arrived (issue 8).
+
+A receiver learns, one delay later, what the variable really was at every instant it made an
+estimate for: the sample sent at ``t_s`` arrives at ``t_s + T``. So it can score its own
+predictor against the delayed case, online, on exactly the condition it runs in (this operator,
+this track, this delay), with nothing but what crossed the link. For each arriving sample
+``x(t_s)`` it compares
+
+- the predictor's estimate made at the tick ``t_s``: error ``e_p = x_hat(t_s) - x(t_s)``;
+- the delayed case's value held at ``t_s`` (the newest sample then): ``e_h = x_del(t_s) - x(t_s)``,
+
+and keeps exponentially weighted second moments ``S_pp, S_hh, S_ph`` of the two errors (memory
+``memory_s`` of send time). The estimate returned is the combination
+
+.. math::
+
+    \\tilde x(t) = w\\, \\hat x(t) + (1 - w)\\, x_{del}(t), \\qquad
+    w^* = \\frac{S_{hh} - S_{ph}}{S_{pp} + S_{hh} - 2 S_{ph}} \\in [0, 1],
+
+the weight that minimises the combined error's second moment (Bates & Granger 1969, "The
+combination of forecasts", Oper. Res. Q. 20:451, eq for two forecasts with correlated errors).
+``w*`` is clipped to ``[0, 1]`` (a convex blend: a predictor worse than holding is turned off,
+not subtracted). Until evidence has built up, ``w`` is shrunk towards ``prior_weight``:
+``w = (N w* + N0 w0) / (N + N0)`` with ``N`` the effective number of scored samples and ``N0``
+what is left of ``prior_samples`` pseudo-samples, both forgotten with ``memory_s`` (so the prior
+fades like old data). The weight moves only as the moments do, a little with
+each sample, so the hand-over between predictor and hold is bumpless.
+
+On the combination's own scores the delayed value is the floor: if the predictor does worse
+than no prediction on the recent samples, its weight falls towards 0 and the loop runs as the
+delayed case. The inner predictor keeps running either way (its state does not depend on the
+weight), so it comes back as soon as it scores better again.
+
+Settings: ``[combination]`` of ``configs/predictors.toml`` (:class:`CombinationParams`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from delaycomp.config import StrictModel, load_toml, packaged_config
+from delaycomp.predict.batch import PredictorBatch, check_step_inputs, episode_indices
+from delaycomp.signals import Sample
+
+__all__ = ["CombinationParams", "combination_defaults", "CombinationBatch",
+           "CombinedPredictor", "combination_weight"]
+
+_DT_S = 0.1  # tick period of the loop, s: estimates are looked up to within half of it
+
+
+class CombinationParams(StrictModel):
+    """Settings of the forecast combination.
+
+    Attributes
+    ----------
+    memory_s : float
+        Time constant of the error moments, s of send time.
+    prior_weight : float
+        Weight of the predictor before any evidence, in ``[0, 1]``.
+    prior_samples : float
+        Pseudo-samples of the prior (``N0``): after this many scored samples the evidence
+        and the prior weigh the same.
+    history_s : float
+        How far back estimates are kept for scoring, s (at least the largest sample age the
+        stale-sample guard lets through).
+    """
+
+    memory_s: float = Field(default=20.0, gt=0.0, le=3600.0)
+    prior_weight: float = Field(default=0.5, ge=0.0, le=1.0)
+    prior_samples: float = Field(default=20.0, ge=0.0, le=1e6)
+    history_s: float = Field(default=4.0, gt=0.0, le=60.0)
+
+
+class _CombinationFile(StrictModel):
+    model_config = {"extra": "ignore"}  # the other sections belong to their predictors
+    combination: CombinationParams = CombinationParams()
+
+
+@lru_cache(maxsize=1)
+def combination_defaults() -> CombinationParams:
+    """The ``[combination]`` settings of the packaged ``predictors.toml``."""
+    return load_toml(packaged_config("predictors.toml"), _CombinationFile).combination
+
+
+def combination_weight(s_pp: np.ndarray, s_hh: np.ndarray, s_ph: np.ndarray,
+                       count: np.ndarray, prior_mass: np.ndarray,
+                       params: CombinationParams) -> np.ndarray:
+    """Predictor weight from error moments (module docstring), elementwise.
+
+    Parameters
+    ----------
+    s_pp, s_hh, s_ph : ndarray
+        Weighted mean squares of the predictor's and the hold's errors and their mean
+        product, ``[x]^2``.
+    count : ndarray
+        Effective number of scored samples behind the moments, >= 0.
+    prior_mass : ndarray
+        What is left of the prior's ``prior_samples`` pseudo-samples, forgotten like data.
+    params : CombinationParams
+
+    Returns
+    -------
+    ndarray
+        ``w`` in ``[0, 1]``.
+    """
+    spread = s_pp + s_hh - 2.0 * s_ph  # E[(e_h - e_p)^2] >= 0
+    tiny = 1e-12 * (s_pp + s_hh) + 1e-300
+    best = np.where(spread > tiny, (s_hh - s_ph) / np.maximum(spread, tiny), 0.5)
+    best = np.clip(best, 0.0, 1.0)
+    total = count + prior_mass
+    return np.where(total > 0.0, (count * best + prior_mass * params.prior_weight)
+                    / np.maximum(total, 1e-300), params.prior_weight)
+
+
+class CombinationBatch:
+    """A batch predictor combined with the delayed value, for ``n`` episodes (module docstring).
+
+    Parameters
+    ----------
+    inner : BatchPredictor
+        The predictor being scored.
+    params : CombinationParams, optional
+        Default: :func:`combination_defaults`.
+
+    Attributes
+    ----------
+    weight : ndarray, shape (n,)
+        The predictor's weight in the last step.
+    """
+
+    def __init__(self, inner: Any, params: CombinationParams | None = None) -> None:
+        self.inner, self.n = inner, inner.n
+        self.params = params or combination_defaults()
+        self._slots = int(math.ceil(self.params.history_s / _DT_S)) + 2
+        self._time = np.full((self.n, self._slots), np.nan)  # ring of (tick, estimate, hold)
+        self._estimate = np.zeros((self.n, self._slots))
+        self._hold = np.zeros((self.n, self._slots))
+        self._head = np.zeros(self.n, dtype=int)
+        self._moments = np.zeros((self.n, 3))  # S_pp, S_hh, S_ph
+        self._count = np.zeros(self.n)
+        self._prior_mass = np.full(self.n, self.params.prior_samples)
+        self._last_send = np.full(self.n, -np.inf)
+        self.weight = np.full(self.n, self.params.prior_weight)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (e.g. while unpickling)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def reset(self, index: int | None = None) -> None:
+        self.inner.reset(index)
+        for i in episode_indices(self.n, index):
+            self._time[i] = np.nan
+            self._head[i] = 0
+            self._moments[i] = 0.0
+            self._count[i] = 0.0
+            self._prior_mass[i] = self.params.prior_samples
+            self._last_send[i] = -np.inf
+            self.weight[i] = self.params.prior_weight
+
+    def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
+        times = check_step_inputs(self.n, now_s, samples)
+        for i, sample in enumerate(samples):
+            if sample is not None and sample.send_time_s > self._last_send[i]:
+                self._score(i, sample)
+        self.weight = combination_weight(*self._moments.T, self._count, self._prior_mass,
+                                         self.params)
+        estimate = self.inner.step(times, samples)
+        hold = np.array([0.0 if s is None else s.value for s in samples])
+        self._remember(times, estimate, hold)
+        return self.weight * estimate + (1.0 - self.weight) * hold
+
+    def _score(self, i: int, sample: Sample) -> None:
+        """Update episode ``i``'s error moments with a newly arrived ``sample``."""
+        gap = sample.send_time_s - self._last_send[i]
+        self._last_send[i] = sample.send_time_s
+        j = int(np.nanargmin(np.abs(self._time[i] - sample.send_time_s))) \
+            if np.any(np.isfinite(self._time[i])) else -1
+        if j < 0 or abs(self._time[i, j] - sample.send_time_s) > 0.5 * _DT_S:
+            return  # no estimate was made for that instant (start of the run)
+        e_p = self._estimate[i, j] - sample.value
+        e_h = self._hold[i, j] - sample.value
+        keep = math.exp(-gap / self.params.memory_s) if math.isfinite(gap) else 0.0
+        # Exponentially weighted means: each older sample's weight decays by exp(-age/memory);
+        # the count is the sum of the weights (at most about memory_s / dt).
+        prior = keep * self._count[i]
+        self._count[i] = prior + 1.0
+        self._prior_mass[i] *= keep
+        self._moments[i] = (prior * self._moments[i]
+                            + np.array([e_p * e_p, e_h * e_h, e_p * e_h])) / self._count[i]
+
+    def _remember(self, times: np.ndarray, estimate: np.ndarray, hold: np.ndarray) -> None:
+        rows = np.arange(self.n)
+        self._time[rows, self._head] = times
+        self._estimate[rows, self._head] = estimate
+        self._hold[rows, self._head] = hold
+        self._head = (self._head + 1) % self._slots
+
+
+class CombinedPredictor:
+    """One episode's combination: a :class:`CombinationBatch` of one around a predictor."""
+
+    def __init__(self, inner: Any, params: CombinationParams | None = None) -> None:
+        self._batch = CombinationBatch(PredictorBatch([inner]), params)
+        self.inner = inner
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("inner", "_batch"):
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    @property
+    def weight(self) -> float:
+        return float(self._batch.weight[0])
+
+    def reset(self) -> None:
+        self._batch.reset()
+
+    def step(self, now_s: float, sample: Sample | None) -> float:
+        return float(self._batch.step(np.array([now_s]), (sample,))[0])

@@ -1,0 +1,106 @@
+"""The forecast combination scores a predictor against the delayed value on what has arrived."""
+
+import math
+
+import numpy as np
+import pytest
+
+from delaycomp.predict.combination import (
+    CombinationBatch,
+    CombinationParams,
+    CombinedPredictor,
+    combination_weight,
+)
+from delaycomp.predict.batch import PredictorBatch
+from delaycomp.signals import Sample
+
+DELAY_TICKS = 12  # 1.2 s at 10 Hz
+
+
+def truth(t_s: float) -> float:
+    return 0.05 + 0.04 * math.sin(0.5 * t_s)
+
+
+class Fixed:
+    """A test predictor: ``f(now_s, sample)``; sees the truth only if ``f`` is told it."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def reset(self):
+        pass
+
+    def step(self, now_s, sample):
+        return self.f(now_s, sample)
+
+
+def hold(_now, s):
+    return 0.0 if s is None else s.value
+
+
+def run(predictor, ticks=600, delay_ticks=DELAY_TICKS):
+    """Pure-delay stream of ``truth``; returns the outputs."""
+    out = []
+    for k in range(ticks):
+        ks = k - delay_ticks
+        sample = None if ks < 0 else Sample(ks, truth(ks * 0.1), ks * 0.1, k * 0.1)
+        out.append(predictor.step(k * 0.1, sample))
+    return np.array(out)
+
+
+def test_weight_by_hand():
+    params = CombinationParams(prior_weight=0.5, prior_samples=20.0)
+    # Errors with variances 1 and 4, uncorrelated: w* = 4 / (1 + 4) = 0.8 (Bates & Granger).
+    w = combination_weight(np.array([1.0]), np.array([4.0]), np.array([0.0]),
+                           np.array([20.0]), np.array([20.0]), params)
+    assert w[0] == pytest.approx((20 * 0.8 + 20 * 0.5) / 40)
+    # Correlated errors: w* = (4 - 1) / (1 + 4 - 2) = 1; a predictor worse than the hold and
+    # positively correlated with it gets w* < 0, clipped to 0.
+    w = combination_weight(np.array([1.0, 9.0]), np.array([4.0, 4.0]), np.array([1.0, 5.0]),
+                           np.array([1e9, 1e9]), np.zeros(2), params)
+    assert w == pytest.approx([1.0, 0.0])
+    # No evidence: the prior.
+    w = combination_weight(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 20.0),
+                           params)
+    assert w[0] == pytest.approx(0.5)
+
+
+def test_a_perfect_predictor_takes_over():
+    oracle = CombinedPredictor(Fixed(lambda now, s: truth(now)))
+    out = run(oracle)
+    assert oracle.weight > 0.99
+    assert abs(out[-1] - truth(59.9)) < 1e-3
+
+
+def test_a_predictor_worse_than_holding_is_turned_off():
+    # Returns the delayed value pushed away from the truth: errors larger than the hold's.
+    bad = CombinedPredictor(Fixed(lambda now, s: hold(now, s) + 3 * (hold(now, s) - truth(now))))
+    out = run(bad)
+    assert bad.weight < 0.02
+    delayed = truth((599 - DELAY_TICKS) * 0.1)
+    assert abs(out[-1] - delayed) < 0.02 * abs(truth(59.9) - delayed) + 1e-9
+
+
+def test_no_estimate_before_the_run_means_no_score():
+    params = CombinationParams(prior_weight=0.3, prior_samples=20.0)
+    p = CombinedPredictor(Fixed(lambda now, s: truth(now)), params)
+    # Samples sent before the first tick (the receiver made no estimate for them).
+    for k in range(5):
+        p.step(10.0 + 0.1 * k, Sample(k, truth(0.1 * k), 0.1 * k, 10.0 + 0.1 * k))
+    assert p.weight == pytest.approx(0.3)
+
+
+def test_reset_forgets_and_batch_equals_single():
+    single = CombinedPredictor(Fixed(lambda now, s: truth(now) + 0.01))
+    run(single)
+    assert single.weight != pytest.approx(0.5)
+    single.reset()
+    assert single.weight == pytest.approx(0.5)
+    a, b = (Fixed(lambda now, s: hold(now, s) * 1.1) for _ in range(2))
+    batch = CombinationBatch(PredictorBatch([a, b]))
+    solo = CombinedPredictor(Fixed(lambda now, s: hold(now, s) * 1.1))
+    for k in range(300):
+        ks = k - DELAY_TICKS
+        s = None if ks < 0 else Sample(ks, truth(ks * 0.1), ks * 0.1, k * 0.1)
+        both = batch.step(np.array([k * 0.1, k * 0.1]), [s, s])
+        assert both[0] == both[1] == solo.step(k * 0.1, s)

@@ -5,13 +5,13 @@ import math
 import numpy as np
 import pytest
 
+from delaycomp.predict.batch import PredictorBatch
 from delaycomp.predict.combination import (
     CombinationBatch,
     CombinationParams,
     CombinedPredictor,
     combination_weight,
 )
-from delaycomp.predict.batch import PredictorBatch
 from delaycomp.signals import Sample
 
 DELAY_TICKS = 12  # 1.2 s at 10 Hz

@@ -218,7 +218,7 @@ class Pipeline:
 
     def _learned_cases(self, learned: list[ModelSpec]) -> list:
         """Predicted cases of the trained ``learned`` models; the PiLSTM also as
-        ``robust-pilstm`` (its correction to the tuned conv inside its training range)."""
+        ``robust-pilstm`` (the same network combined with the delayed value by its own scores)."""
         from delaycomp.evaluate.closed_loop import Case
 
         cases = []

@@ -104,3 +104,23 @@ def test_reset_forgets_and_batch_equals_single():
         s = None if ks < 0 else Sample(ks, truth(ks * 0.1), ks * 0.1, k * 0.1)
         both = batch.step(np.array([k * 0.1, k * 0.1]), [s, s])
         assert both[0] == both[1] == solo.step(k * 0.1, s)
+
+
+def test_the_prior_fades_like_old_data():
+    # A perfect predictor (w* = 1) under a prior of weight 0 worth 20 samples: after the first
+    # scored sample the weight is 1/21, then the prior's mass decays by exp(-0.1 s / memory).
+    params = CombinationParams(prior_weight=0.0, prior_samples=20.0, memory_s=20.0)
+    p = CombinedPredictor(Fixed(lambda now, s: truth(now) if now >= 1.2 else 0.0), params)
+    weights = []
+    for k in range(14 + DELAY_TICKS + 2):
+        ks = k - DELAY_TICKS
+        s = None if ks < 12 else Sample(ks, truth(ks * 0.1), ks * 0.1, k * 0.1)
+        p.step(k * 0.1, s)
+        weights.append(p.weight)
+    # First scored sample: the one sent at 1.2 s, arriving at tick 24 (scored before the
+    # weight of that tick is formed).
+    assert weights[23] == 0.0
+    assert weights[24] == pytest.approx(1.0 / 21.0)
+    keep = math.exp(-0.1 / 20.0)
+    count = keep * 1.0 + 1.0
+    assert weights[25] == pytest.approx(count / (count + 20.0 * keep))

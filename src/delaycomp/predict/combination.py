@@ -187,7 +187,8 @@ class CombinationBatch:
             return  # no estimate was made for that instant (start of the run)
         e_p = self._estimate[i, j] - sample.value
         e_h = self._hold[i, j] - sample.value
-        keep = math.exp(-gap / self.params.memory_s) if math.isfinite(gap) else 0.0
+        # The first sample has nothing older to discount (its infinite gap would wipe the prior).
+        keep = math.exp(-gap / self.params.memory_s) if math.isfinite(gap) else 1.0
         # Exponentially weighted means: each older sample's weight decays by exp(-age/memory);
         # the count is the sum of the weights (at most about memory_s / dt).
         prior = keep * self._count[i]

@@ -26,6 +26,19 @@ def test_pooled_share_on_a_hand_made_two_run_table():
     assert np.isnan(pooled_recovered_share([1.0], [1.0], [2.0]))  # the delay cost nothing
 
 
+def test_replicas_pool_against_copies_of_the_ideal_and_delayed_runs():
+    from delaycomp.evaluate.generalisation import _Condition, protocol_tables
+
+    spec = GeneralisationSpec(operators=["4"], tracks=["D"], delays=["1.25"], seeds=[0, 1])
+    one = np.ones((1, 2, 5))
+    # Two replicas of two seeds: (p - i)/i = 0.5 and 0; (d - i)/i = 1 for both copies.
+    values = {"ideal": one, "delayed": 2 * one,
+              "predicted-x": np.concatenate([1.5 * one, one], axis=1)}
+    rows, cells = protocol_tables(values, [_Condition("D", "4", "1.25")], spec)
+    assert rows[0]["recovered_share"] == pytest.approx(1 - 0.5 / 2)
+    assert rows[0]["runs_per_cell"] == 4 and cells[0]["predicted"] == pytest.approx(1.25)
+
+
 def test_harm_needs_every_seed_worse_with_three_seeds():
     ideal = np.ones((3, 3))
     delayed = np.full((3, 3), 2.0)
@@ -69,15 +82,19 @@ def test_packaged_protocol_is_held_out_of_training():
 def test_protocol_end_to_end_writes_its_tables(tmp_path):
     spec = GeneralisationSpec(operators=["4"], random_operators=1, tracks=["D"],
                               delays=["1.25"], seeds=[0, 1], max_time_s=40.0, bootstrap=100)
-    result = run_generalisation(spec, [Case("predicted", "conv")], tmp_path, jobs=1)
+    # Two cases of one label: replicas (as two training seeds' models would be), pooled.
+    result = run_generalisation(spec, [Case("predicted", "conv")] * 2, tmp_path, jobs=1)
     assert [r["metric"] for r in result.rows] == ["Omega_x_mv", "Omega_x_mw", "Gamma_f_ev",
                                                   "Gamma_f_ew", "completion_time_s"]
     assert all(r["cells"] == 2 for r in result.rows)  # 2 operators x 1 track x 1 delay
+    assert all(r["runs_per_cell"] == 4 for r in result.rows)  # 2 replicas x 2 seeds
     for name in ("summary.csv", "summary.md", "cells.csv", "runs.csv", "generalisation.png",
                  "operators/random1.toml"):
         assert (tmp_path / name).is_file(), name
     runs = (tmp_path / "runs.csv").read_text().splitlines()
-    assert len(runs) == 1 + 2 * 2 * 3  # header + operators x seeds x (ideal, delayed, conv)
+    # header + operators x seeds x (ideal, delayed, conv replica 0, conv replica 1)
+    assert len(runs) == 1 + 2 * 2 * 4
+    assert sum(",1,D," in line for line in runs) == 2 * 2  # replica 1's runs
 
 
 def test_missing_trace_folder_is_one_clear_line(tmp_path, capsys):

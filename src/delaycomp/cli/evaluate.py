@@ -101,8 +101,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "generalisation.png.")
     g.add_argument("--predictors", type=names, default=["conv", "conv-paper"],
                    help="predictors to judge (each is a case of its own)")
-    g.add_argument("--models", type=Path, default=None,
-                   help="trained model folder for learned predictors")
+    g.add_argument("--models", type=Path, nargs="+", default=None, metavar="DIR",
+                   help="trained model folder(s) for learned predictors; several (e.g. one "
+                   "per training seed) are pooled, so the intervals cover training too")
     g.add_argument("--spec", default="generalisation",
                    help="protocol: packaged name or TOML file (default generalisation)")
     g.add_argument("--rtt-dir", type=Path, default=Path("../shared/data/rtt"),
@@ -160,8 +161,11 @@ def _generalisation(args: argparse.Namespace) -> int:
     if any("{rtt}" in d for d in spec.delays) and not args.rtt_dir.is_dir():
         raise ConfigError(f"--rtt-dir {args.rtt_dir}: no such folder; the protocol's trace "
                           "delays need the round-trip traces (e.g. ../shared/data/rtt)")
-    options = predictor_options(args.predictors, args.models, "--predictors")
-    cases = [Case("predicted", p, options[p]) for p in args.predictors]
+    folders = args.models or [None]
+    options = [predictor_options(args.predictors, m, "--predictors") for m in folders]
+    # A learned predictor runs once per models folder (replicas, pooled); the others once.
+    cases = [Case("predicted", p, opts[p]) for p in args.predictors
+             for k, opts in enumerate(options) if k == 0 or opts[p]]
     result = run_generalisation(spec, cases, args.out, rtt_dir=args.rtt_dir, jobs=args.jobs,
                                 scheduler=args.scheduler)
     _write_json(args.out / "config.json", {

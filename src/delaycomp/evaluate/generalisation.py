@@ -191,18 +191,23 @@ def protocol_tables(values: dict[str, np.ndarray], conditions: Sequence[_Conditi
                     spec: GeneralisationSpec) -> tuple[list[dict], list[dict]]:
     """The summary (one row per predicted case and metric) and the per-cell table, from
     ``values[label]`` arrays of shape (conditions, seeds, metrics) for ``ideal``, ``delayed``
-    and each predicted label."""
+    and each predicted label; a predicted label's array may hold ``R`` replicas of the seeds
+    (R trained models of one predictor, shape (conditions, R * seeds, metrics), replica-major),
+    pooled against ``R`` copies of the ideal and delayed runs."""
     rows, cells = [], []
     for label in [k for k in values if k not in ("ideal", "delayed")]:
+        # A case trained several times has its replicas side by side on the seed axis.
+        replicas = values[label].shape[1] // values["ideal"].shape[1]
         for m, metric in enumerate(RECOVERY_METRICS):
-            i, d, p = (values[k][:, :, m] for k in ("ideal", "delayed", label))
+            i, d = (np.tile(values[k][:, :, m], (1, replicas)) for k in ("ideal", "delayed"))
+            p = values[label][:, :, m]
             low, high = share_interval(i, d, p, confidence=spec.confidence,
                                        draws=spec.bootstrap)
             harm = harm_cells(i, d, p, confidence=spec.confidence, draws=spec.bootstrap)
             rows.append({"case": label, "metric": metric,
                          "recovered_share": pooled_recovered_share(i, d, p),
                          "ci_low": low, "ci_high": high, "harm_cells": int(harm.sum()),
-                         "cells": len(harm)})
+                         "cells": len(harm), "runs_per_cell": p.shape[1]})
             for n, c in enumerate(conditions):
                 cells.append({"case": label, "metric": metric, "track": c.track,
                               "operator": Path(c.operator).stem, "delay": c.delay,
@@ -237,21 +242,31 @@ def _conditions(spec: GeneralisationSpec, out: Path, rtt_dir: Path) -> list[_Con
     return [_Condition(t, o, d) for t in spec.tracks for o in operators for d in delays]
 
 
+def _replicas(cases: Sequence[Case]) -> list[int]:
+    """Replica number of each case among the cases that share its label (0, 1, ...)."""
+    seen: dict[str, int] = {}
+    out = []
+    for case in cases:
+        out.append(seen.get(case.label, 0))
+        seen[case.label] = out[-1] + 1
+    return out
+
+
 def _configs(spec: GeneralisationSpec, conditions: Sequence[_Condition],
              cases: Sequence[Case]) -> dict[tuple, EpisodeConfig]:
-    """Every run, keyed by (label, track, operator, delay or None, seed)."""
+    """Every run, keyed by (label, replica, track, operator, delay or None, seed)."""
     runs: dict[tuple, EpisodeConfig] = {}
     for c in conditions:
         delay = parse_delay(c.delay)
         for seed in spec.seeds:
             common = dict(track=c.track, operator=c.operator, seed=seed,
                           max_time_s=spec.max_time_s)
-            runs[("ideal", c.track, c.operator, None, seed)] = EpisodeConfig.make(
+            runs[("ideal", 0, c.track, c.operator, None, seed)] = EpisodeConfig.make(
                 None, case="ideal", **common)
-            runs[("delayed", c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
+            runs[("delayed", 0, c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
                 delay, case="delayed", **common)
-            for case in cases:
-                runs[(case.label, c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
+            for case, r in zip(cases, _replicas(cases), strict=True):
+                runs[(case.label, r, c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
                     delay, case="predicted", predictor=case.predictor,
                     predictor_options=case.options, **common)
     return runs
@@ -261,6 +276,10 @@ def run_generalisation(spec: GeneralisationSpec, cases: Sequence[Case], out_dir:
                        *, rtt_dir: str | Path = "../shared/data/rtt", jobs: int | None = None,
                        scheduler: str | None = None) -> GeneralisationResult:
     """Run the protocol for each predicted case of ``cases``; write its tables and figure.
+
+    Cases that share a label are replicas of one predictor (e.g. the same network trained
+    with several seeds, each its own ``models`` folder): their runs are pooled, so the
+    intervals and harm cells cover training seeds as well as run seeds.
 
     Files in ``out_dir``: ``summary.csv`` / ``summary.md`` (pooled recovered share with its
     interval and the harm cells per case and metric), ``cells.csv`` (every cell),
@@ -274,18 +293,21 @@ def run_generalisation(spec: GeneralisationSpec, cases: Sequence[Case], out_dir:
     results = run_grid([runs[k] for k in keys], jobs=jobs, scheduler=scheduler,
                        desc="generalisation")
     summaries = {k: s for k, (s, _) in zip(keys, results, strict=True)}
-    labels = ["ideal", "delayed", *[c.label for c in cases]]
-    values = {label: np.array([[[run_metric(summaries[(label, c.track, c.operator,
+    counts = {"ideal": 1, "delayed": 1}
+    for case in cases:
+        counts[case.label] = counts.get(case.label, 0) + 1
+    values = {label: np.array([[[run_metric(summaries[(label, r, c.track, c.operator,
                                                     None if label == "ideal" else c.delay,
                                                     seed)], m, spec.max_time_s)
-                                 for m in RECOVERY_METRICS] for seed in spec.seeds]
-                               for c in conditions]) for label in labels}
+                                 for m in RECOVERY_METRICS]
+                                for r in range(n) for seed in spec.seeds]
+                               for c in conditions]) for label, n in counts.items()}
     rows, cells = protocol_tables(values, conditions, spec)
     md = _markdown(rows, spec, len(conditions))
     files = [write_csv(rows, out / "summary.csv"), write_csv(cells, out / "cells.csv"),
-             write_csv([{"case": k[0], "track": k[1], "operator": Path(k[2]).stem,
-                         "delay": k[3] or "none", "seed": k[4], **_scalars(summaries[k])}
-                        for k in keys], out / "runs.csv")]
+             write_csv([{"case": k[0], "replica": k[1], "track": k[2],
+                         "operator": Path(k[3]).stem, "delay": k[4] or "none", "seed": k[5],
+                         **_scalars(summaries[k])} for k in keys], out / "runs.csv")]
     (out / "summary.md").write_text(md, encoding="utf-8")
     figure = plot_generalisation(rows, out / "generalisation.png")
     files += [out / "summary.md", figure]
@@ -305,7 +327,8 @@ def _markdown(rows: list[dict], spec: GeneralisationSpec, n_conditions: int) -> 
     table = [{"case": r["case"], "metric": r["metric"],
               "recovered %": 100 * r["recovered_share"],
               f"{pct} interval": f"[{100 * r['ci_low']:.0f}, {100 * r['ci_high']:.0f}]",
-              "harm cells": f"{r['harm_cells']} / {r['cells']}"} for r in rows]
+              "harm cells": f"{r['harm_cells']} / {r['cells']}",
+              "runs per cell": r["runs_per_cell"]} for r in rows]
     return (f"## Held-out protocol: {n_conditions} conditions (tracks {', '.join(spec.tracks)};"
             f" {len(spec.operators)} held-out + {spec.random_operators} drawn operators; "
             f"{len(spec.delays)} delays) x seeds {spec.seeds}\n\n"

@@ -27,6 +27,13 @@ lanes on AVX2). Element ``j`` of a window's row always takes the same code path,
 number of windows, so a window's output does not depend on which other windows share its
 call.
 
+One thread: the products are far too small to gain from threads, and with torch's default
+(one OpenMP thread per core) a run in the main process (``--jobs 1``, the real-time runtime, a
+replay) on a busy machine spent its time in spinning MKL threads (an open-loop study took over
+12 minutes instead of seconds at load 6). :meth:`WindowNetwork.step` therefore sets torch's
+intra-op threads of the process to 1 (and re-asserts it each step, 0.2 us); worker processes
+of a grid have one thread anyway. Training sets its own thread count and restores it after.
+
 Choice of engine, measured on the 2-core reference machine (shared; CPU time of one
 network's step of the 50 windows of one episode, quick sizes 32/2/32;
 ``benchmarks/bench_pilstm.py`` has the four networks at quick and Table I sizes):
@@ -291,6 +298,8 @@ class WindowNetwork:
         """
         import torch
 
+        if torch.get_num_threads() != 1:  # see "One thread" in the module docstring
+            torch.set_num_threads(1)
         z, c, gates, views = state
         bias = _input_bias(x, *self._dense, self._relu, *self._first)
         last = len(self._layers) - 1

@@ -205,3 +205,22 @@ def test_ffc_divides_each_side_by_its_own_slip(track_a):
     right, left = (0.06 - b * 0.2) / 0.8 / r, (0.06 + b * 0.2) / 0.9 / r  # below 1.3 rad/s
     np.testing.assert_allclose(rover.wheel_speed_commands(0.06, 0.2),
                                [right, right, left, left])
+
+
+def test_a_wheel_whose_rim_speed_crosses_zero_in_a_trap_does_not_throw_the_rover():
+    # Operator 5 turning on track C's sand at 0.02 m/s, the left wheels commanded to just above
+    # 0 while they still turn slightly backward (state of a logged closed-loop run, 150.7 s):
+    # the drawbar pull's jump when their rolling direction flips gave the implicit step a
+    # Jacobian of the wrong sign, and the rover left at 45 m/s (safe speed 0.1 m/s).
+    from delaycomp.sim.rover import _substeps
+    from delaycomp.sim.tracks import load_track
+
+    rover = Rover(load_rover_params(), load_track("C"), np.random.default_rng(0))
+    rover.reset(4.58421238502277, -4.0041700985131, -1.30742387260371)
+    rover.state[3:] = [0.02321215046596422, 0.09353139874132048, 1.299999999999999,
+                       1.299999999999999, -0.015637801716865428, -0.015637801716865428]
+    n_sub = round(0.1 * rover.params.integration.rate_hz)
+    for _ in range(20):
+        _substeps(rover.state, np.array([1.3, 1.3, 0.003, 0.003]), n_sub, 0.1 / n_sub,
+                  rover._p, *rover._tabs, rover._grid, *rover._field_args(), rover.wheel_out)
+        assert abs(rover.v_s) < 0.1 and abs(rover.w_s) < 0.5

@@ -192,7 +192,8 @@ def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, g
 
     ``dp_tab, t_tab, fy_tab, g`` are the tables at the wheel load (``TerrainTable.at_load``),
     ``z_tab, grid`` the sinkage table and its grids (``TerrainTable.kernel_args``).
-    Chassis (v, r): linearly implicit Euler (the slip forces are stiff near zero speed).
+    Chassis (v, r): linearly implicit Euler (the slip forces are stiff near zero speed), with
+    the damping part of the Jacobian only (see the comment in the loop).
     Wheels: velocity loop ``domega/dt = (omega_cmd - omega)/tau`` unless that needs more than
     the motor torque, then ``J domega/dt = +-tau_max - T_soil`` (implicit in T_soil).
     ``out`` receives per wheel: slip, drawbar pull (N), torque (N m), sinkage (m), phi (rad).
@@ -225,11 +226,20 @@ def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, g
         av, ar = _chassis_accel(v, r, omega, phi, p, dp_tab, fy_tab, g)
         av_v, ar_v = _chassis_accel(v + h, r, omega, phi, p, dp_tab, fy_tab, g)
         av_r, ar_r = _chassis_accel(v, r + h, omega, phi, p, dp_tab, fy_tab, g)
-        a11 = 1.0 - dt * (av_v - av) / h
+        # Only the damping (negative) part of the diagonal goes into the implicit step: the
+        # tables' force jumps (a wheel's rolling direction flips as its rim speed crosses 0,
+        # a skidding inner wheel in a sand trap) give finite-difference derivatives of the
+        # wrong sign, with which I - dt J turned singular and the step threw the rover at
+        # tens of m/s. The coupling terms are dropped where they would make the system so.
+        a11 = max(1.0 - dt * (av_v - av) / h, 1.0)
         a12 = -dt * (av_r - av) / h
         a21 = -dt * (ar_v - ar) / h
-        a22 = 1.0 - dt * (ar_r - ar) / h
+        a22 = max(1.0 - dt * (ar_r - ar) / h, 1.0)
         det = a11 * a22 - a12 * a21
+        if det < 0.5 * a11 * a22:
+            a12 = 0.0
+            a21 = 0.0
+            det = a11 * a22
         dv = dt * (a22 * av - a12 * ar) / det
         dr = dt * (a11 * ar - a21 * av) / det
         v_new = v + dv

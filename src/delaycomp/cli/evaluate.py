@@ -111,6 +111,72 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--out", type=Path, default=Path("runs/generalisation"))
     add_scheduler(g)
     g.set_defaults(func=_generalisation)
+    _register_lambda_sweep(studies)
+
+
+def _lambdas(text: str) -> list[float]:
+    try:
+        return [float(t) for t in names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--lambda expects numbers like 0,0.01,0.1, got {text!r}") from None
+
+
+def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
+    s = studies.add_parser(
+        "lambda-sweep",
+        help="physics weight x form of F x training seed: open-loop Delta_n with t intervals",
+        description="For each lambda, physics form (conv: the conventional predictor's "
+                    "x_p(t-T) in F; own: the network's own) and training seed, train the four "
+                    "PiLSTM networks on DATA and score them on the open-loop Table III "
+                    "protocol; write cells.csv, summary.csv/.md (mean +- t interval over "
+                    "seeds) and lambda_sweep.png. A rerun skips finished cells.")
+    s.add_argument("--data", required=True, type=Path, help="data set folder")
+    s.add_argument("--profile", default="quick", help="training profile (default quick)")
+    s.add_argument("--config", type=Path, default=None, help="profiles file")
+    s.add_argument("--lambda", dest="lams", type=_lambdas, default=[0.0, 0.01, 0.1])
+    s.add_argument("--physics", type=names, default=["conv", "own"], help="conv,own")
+    s.add_argument("--seeds", type=seeds, default=[0, 1, 2], help="training seeds")
+    s.add_argument("--threads", type=jobs, default=1,
+                   help="torch threads per training (default 1)")
+    s.add_argument("--delay", default="1.25", help="open-loop delay (default 1.25)")
+    s.add_argument("--operators", type=_operators, default=[1, 2, 3, 4, 5])
+    s.add_argument("--track", default="C")
+    s.add_argument("--seed", type=seed, default=0, help="seed of the episodes and the links")
+    s.add_argument("--jobs", type=jobs, default=None, help="processes for the ideal episodes")
+    s.add_argument("--out", type=Path, default=Path("runs/lambda_sweep"))
+    s.set_defaults(func=_lambda_sweep, scheduler=None)
+
+
+def _lambda_sweep(args: argparse.Namespace) -> int:
+    from delaycomp.data.datasets import read_dataset
+    from delaycomp.evaluate.lambda_sweep import run_sweep, sweep_cells
+    from delaycomp.evaluate.open_loop import ideal_runs
+    from delaycomp.predict.training import load_profile
+    from delaycomp.sim.channel import parse_delay
+
+    cells = sweep_cells(args.lams, args.physics, args.seeds)
+    out_dir(args.out)
+    _check_inputs(args.track, [str(op) for op in args.operators])
+    parse_delay(args.delay)
+    profile, dataset = load_profile(args.profile, args.config), read_dataset(args.data)
+    if any(c.physics == "own" for c in cells):  # fail before any training
+        try:
+            dataset.delayed_windows(dataset.variables[0], "train", profile.window, 0)
+        except ConfigError as err:
+            raise ConfigError(f"--data {args.data}: {err}") from None
+    runs = ideal_runs(args.operators, args.track, args.seed, jobs=args.jobs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    _write_json(args.out / "config.json", {
+        "command": "evaluate lambda-sweep",
+        "options": {k: (str(v) if isinstance(v, Path) else v)
+                    for k, v in vars(args).items() if k not in ("func", "command", "study")},
+        "profile": profile.model_dump(by_alias=True), "versions": versions()})
+    run_sweep(cells, dataset, profile, runs, args.out, delay=args.delay, seed=args.seed,
+              threads=args.threads)
+    print((args.out / "summary.md").read_text(encoding="utf-8"))
+    print(f"wrote cells.csv, summary.csv, summary.md, lambda_sweep.png to {args.out}")
+    return 0
 
 
 def _check_inputs(track: str, operators: list[str]) -> None:
@@ -196,8 +262,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _open_loop(args: argparse.Namespace) -> int:
-    from delaycomp.evaluate.grid import run_grid
-    from delaycomp.evaluate.open_loop import open_loop_study
+    from delaycomp.evaluate.open_loop import ideal_runs, open_loop_study
     from delaycomp.evaluate.open_loop_figures import save_figures
     from delaycomp.predict.base import make_predictor
     from delaycomp.sim.channel import load_rtt_trace, parse_delay
@@ -215,9 +280,8 @@ def _open_loop(args: argparse.Namespace) -> int:
 
     configs = [EpisodeConfig.make(track=args.track, operator=op, case="ideal", seed=args.seed)
                for op in args.operators]
-    results = run_grid(configs, jobs=args.jobs, keep_logs=True, desc="ideal episodes",
-                       scheduler=args.scheduler)
-    runs = {op: result.log for op, (_, result) in zip(args.operators, results, strict=True)}
+    runs = ideal_runs(args.operators, args.track, args.seed, jobs=args.jobs,
+                      scheduler=args.scheduler)
     study = open_loop_study(runs, {n: factory(n) for n in args.predictors}, spec, args.seed)
 
     out = args.out

@@ -6,7 +6,7 @@
   conventional predictor and write the Parquet data set. ``--synthetic`` uses stand-in signals
   instead of the simulator (smoke runs).
 - ``train --variable V --arch lstm|gru|lstm_gru --data DIR --out DIR [--lambda L]
-  [--profile paper|quick] [--config FILE] [--seed N]``: train one network, write
+  [--physics conv|own] [--profile paper|quick] [--config FILE] [--seed N]``: train one network, write
   ``DIR/V.safetensors``, ``DIR/V.json`` and the per-epoch log ``DIR/V_history.csv|.parquet``.
 - ``train-all``: the same for the four coupling variables.
 - ``tune --variable V --trials N --data DIR --out FILE [--storage URL] [--study-name NAME]
@@ -39,6 +39,7 @@ from delaycomp.data.datasets import (
     write_dataset,
 )
 from delaycomp.predict.learned import PREDICTOR_CELLS
+from delaycomp.predict.physics import PHYSICS_FORMS
 from delaycomp.signals import COUPLING_VARIABLES
 
 __all__ = ["register"]
@@ -54,6 +55,9 @@ def _add_profile_options(parser: argparse.ArgumentParser) -> None:
                         help="recurrent layer type (lstm: the PiLSTM)")
     parser.add_argument("--lambda", dest="lam", type=_args.non_negative, default=None,
                         help="physics weight of eq 17 (default: the profile's)")
+    parser.add_argument("--physics", choices=PHYSICS_FORMS, default=None,
+                        help="form of the DDE residual: conv (the conventional predictor's "
+                             "x_p(t-T)) or own (the network's own); default: the profile's")
     parser.add_argument("--seed", type=_args.seed, default=None, help="training seed")
 
 
@@ -143,23 +147,19 @@ def _profile(args: argparse.Namespace):
     from delaycomp.predict.training import load_profile
 
     profile = load_profile(args.profile, args.config)
-    changes = {k: v for k, v in (("lam", args.lam), ("seed", args.seed)) if v is not None}
-    source = "--lambda/--seed with profile " + repr(args.profile)
+    changes = {k: v for k, v in (("lam", args.lam), ("physics", args.physics),
+                                 ("seed", args.seed)) if v is not None}
+    source = "--lambda/--physics/--seed with profile " + repr(args.profile)
     return validate(type(profile), profile.model_dump() | changes, source) if changes else profile
 
 
 def _train(args: argparse.Namespace) -> int:
-    from delaycomp.predict.training import save_checkpoint, train, write_history
+    from delaycomp.predict.training import train_models
 
     out_dir(args.out)
     profile, dataset = _profile(args), read_dataset(args.data)
-    for variable in [args.variable] if args.variable else COUPLING_VARIABLES:
-        result = train(dataset, variable, profile, cell=args.arch)
-        save_checkpoint(args.out / variable, result.model, result.meta)
-        write_history(args.out / f"{variable}_history", result.history)
-        meta = result.meta
-        print(f"{variable}: best validation RMSE {meta.best_val_loss:.4f} (target stds) at epoch "
-              f"{meta.best_epoch}/{meta.epochs_run}; wrote {args.out / variable}.safetensors")
+    train_models(dataset, profile, args.out, cell=args.arch,
+                 variables=(args.variable,) if args.variable else COUPLING_VARIABLES)
     return 0
 
 

@@ -65,12 +65,14 @@ from delaycomp.sim.replay import replay
 
 __all__ = [
     "COLUMNS",
+    "SEND_TIME_COLUMNS",
     "DT_S",
     "FEATURE_NAMES",
     "SourceSpec",
     "DatasetSpec",
     "Normalisation",
     "Windows",
+    "DelayedWindows",
     "CouplingDataset",
     "build_dataset",
     "synthetic_logs",
@@ -96,6 +98,13 @@ COLUMNS = {
     "dx_delayed": "derivative of the delayed measurement, dx/dt(t-T), [x]/s",
     "dx_p_delayed": "derivative of the delayed prediction, dx_p/dt(t-T), [x]/s",
     "x_conv": "conventional predictor's estimate of x(t), [x]",
+}
+#: Optional per-tick columns (data sets written before they existed lack them): the send times
+#: behind the features, which the ``"own"`` physics form needs (:meth:`CouplingDataset.
+#: delayed_windows`); NaN before the first (second) sample arrived.
+SEND_TIME_COLUMNS = {
+    "t_sent_s": "send time s_n of the newest received sample, i.e. t - T, s",
+    "t_sent_prev_s": "send time s_{n-1} of the sample before it (the derivatives' interval), s",
 }
 _FORMAT = 1
 
@@ -225,6 +234,34 @@ class Windows:
         return len(self.target)
 
 
+@dataclass(frozen=True)
+class DelayedWindows:
+    """For each window of :meth:`CouplingDataset.windows`, the window ending at ``t - T``.
+
+    ``t`` is the target's tick and ``t - T = s_n`` the send time of the newest sample received
+    then (column ``t_sent_s``): the run-time predictor's output at ``s_n`` is the network's
+    output over these rows (its last step), and at ``s_{n-1}`` the output ``interval_ticks``
+    steps before the last.
+
+    Attributes
+    ----------
+    features : numpy.ndarray
+        ``(N, n, 4)`` features of the window ending at tick ``s_n``, physical units.
+    interval_ticks : numpy.ndarray
+        ``(N,)`` int, ``(s_n - s_{n-1}) / dt``, in ``1 .. n - 1`` where ``valid``.
+    valid : numpy.ndarray
+        ``(N,)`` bool: both send times are known and the delayed window lies in the same run
+        and segment (elsewhere ``features`` repeats the window itself and must be ignored).
+    """
+
+    features: np.ndarray
+    interval_ticks: np.ndarray
+    valid: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+
 def make_windows(n_rows: int, window: int, horizon: int) -> np.ndarray:
     """Index of each window's last row over one contiguous run segment of ``n_rows`` ticks.
 
@@ -298,11 +335,7 @@ class CouplingDataset:
         """Windows of ``window`` rows and targets ``horizon`` ticks ahead, run by run."""
         rows = self.rows(variable, segment)
         feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
-        last = np.concatenate([
-            np.flatnonzero(rows["source"] == src)[make_windows(count, window, horizon)]
-            for src, count in zip(*np.unique(rows["source"], return_counts=True), strict=True)
-        ] or [np.empty(0, dtype=int)])
-        # Rows of one source are contiguous and in time order, so row index arithmetic holds.
+        last = _last_rows(rows["source"], window, horizon)
         steps = np.arange(1 - window, 1)
         target = last + horizon
         return Windows(
@@ -312,6 +345,53 @@ class CouplingDataset:
             t_s=rows["t_s"][target],
             source=rows["source"][target],
         )
+
+
+    def delayed_windows(self, variable: str, segment: str, window: int,
+                        horizon: int) -> DelayedWindows:
+        """The window ending at ``t - T`` for each of :meth:`windows` (same order).
+
+        Raises
+        ------
+        ConfigError
+            If the data set has no send times (built before they were recorded).
+        """
+        rows = self.rows(variable, segment)
+        if any(name not in rows for name in SEND_TIME_COLUMNS):
+            raise ConfigError(f"the data set has no send times ({', '.join(SEND_TIME_COLUMNS)})"
+                              "; rebuild it with `delaycomp dataset` for the 'own' physics form")
+        target = _last_rows(rows["source"], window, horizon) + horizon
+        sent, sent_prev = rows["t_sent_s"][target], rows["t_sent_prev_s"][target]
+        with np.errstate(invalid="ignore"):
+            age = np.rint((rows["t_s"][target] - sent) / DT_S)
+            interval = np.rint((sent - sent_prev) / DT_S)
+        first = _first_rows(rows["source"])[target]
+        end = target - np.nan_to_num(age, nan=-1.0).astype(int)
+        valid = (np.isfinite(age) & np.isfinite(interval) & (age >= 0) & (interval >= 1)
+                 & (interval <= window - 1) & (end - window + 1 >= first) & (end <= target))
+        end = np.where(valid, end, target)
+        valid &= np.isclose(rows["t_s"][end], sent, atol=1e-6)
+        feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
+        return DelayedWindows(
+            features=feats[end[:, None] + np.arange(1 - window, 1)[None, :]],
+            interval_ticks=np.where(valid, interval, 1).astype(int),
+            valid=valid,
+        )
+
+
+def _last_rows(source: np.ndarray, window: int, horizon: int) -> np.ndarray:
+    """Row index of each window's last row, run by run (rows of one source are contiguous and
+    in time order, so row index arithmetic holds inside a run)."""
+    return np.concatenate([
+        np.flatnonzero(source == src)[make_windows(count, window, horizon)]
+        for src, count in zip(*np.unique(source, return_counts=True), strict=True)
+    ] or [np.empty(0, dtype=int)])
+
+
+def _first_rows(source: np.ndarray) -> np.ndarray:
+    """Per row, the index of the first row of its run."""
+    starts = np.r_[True, source[1:] != source[:-1]]
+    return np.maximum.accumulate(np.where(starts, np.arange(len(source)), 0))
 
 
 def fit_normalisation(dataset: CouplingDataset, variable: str) -> Normalisation:
@@ -389,7 +469,7 @@ def build_dataset(
     if isinstance(delay_spec, str):
         delay_spec = parse_delay(delay_spec)
     columns: dict[str, dict[str, list[np.ndarray]]] = {
-        v: {c: [] for c in COLUMNS} for v in COUPLING_VARIABLES
+        v: {c: [] for c in COLUMNS | SEND_TIME_COLUMNS} for v in COUPLING_VARIABLES
     }
     sources: list[dict[str, Any]] = []
     split: dict[str, int] = {}  # rows per segment, in protocol order
@@ -418,7 +498,7 @@ def build_dataset(
         for name in np.unique(segment):
             split[str(name)] = split.get(str(name), 0) + int((segment == name).sum())
         for variable in COUPLING_VARIABLES:
-            predictor = ConventionalPredictor(variable, gains="paper")  # the paper's x_p
+            predictor = _SendTimeRecorder(variable, gains="paper")  # the paper's x_p
             gains[variable] = {"alpha": predictor.alpha, "beta": predictor.beta}
             direction = 0 if direction_of(variable) == "forward" else 1
             res = replay(t, np.asarray(log[variable], dtype=float), variable, delay_spec,
@@ -431,6 +511,9 @@ def build_dataset(
             for i, name in enumerate(FEATURE_NAMES):
                 col[name].append(res.features[sl, i])
             col["x_conv"].append(res.predicted[sl])
+            sent = np.asarray(predictor.send_times_log)[sl]
+            col["t_sent_prev_s"].append(sent[:, 0])
+            col["t_sent_s"].append(sent[:, 1])
         sources.append({"role": role, **src.model_dump()})
     tables = {v: {c: np.concatenate(parts) for c, parts in col.items()}
               for v, col in columns.items()}
@@ -443,6 +526,19 @@ def build_dataset(
         "split": split,
     }
     return CouplingDataset(_complete_manifest(manifest, tables), tables)
+
+
+class _SendTimeRecorder(ConventionalPredictor):
+    """The conventional predictor, logging :attr:`send_times_s` after every step."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.send_times_log: list[tuple[float, float]] = []
+
+    def step(self, now_s: float, sample: Any) -> float:
+        value = super().step(now_s, sample)
+        self.send_times_log.append(self.send_times_s)
+        return value
 
 
 #: Scale (std) of each variable in :func:`synthetic_logs`: m/s, rad/s and their force analogues.
@@ -492,11 +588,17 @@ def _complete_manifest(manifest: dict[str, Any], tables: Mapping[str, Mapping]) 
         "format": _FORMAT,
         "dt_s": DT_S,
         "feature_order": list(FEATURE_NAMES),
-        "columns": COLUMNS,
+        "columns": {c: (COLUMNS | SEND_TIME_COLUMNS)[c]
+                    for c in _present_columns(next(iter(tables.values()), {}))},
         **manifest,
         "sha256": {v: content_sha256(t) for v, t in tables.items()},
         "versions": versions(),
     }
+
+
+def _present_columns(names: Any) -> list[str]:
+    """:data:`COLUMNS`, then those of :data:`SEND_TIME_COLUMNS` that ``names`` has."""
+    return list(COLUMNS) + [c for c in SEND_TIME_COLUMNS if c in names]
 
 
 def write_dataset(directory: str | Path, dataset: CouplingDataset) -> Path:
@@ -510,7 +612,7 @@ def write_dataset(directory: str | Path, dataset: CouplingDataset) -> Path:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     for variable, table in dataset.tables.items():
-        pq.write_table(pa.table({name: table[name] for name in COLUMNS}),
+        pq.write_table(pa.table({name: table[name] for name in _present_columns(table)}),
                        directory / f"{variable}.parquet")
     path = directory / "manifest.json"
     path.write_text(json.dumps(dataset.manifest, indent=2) + "\n", encoding="utf-8")
@@ -544,7 +646,8 @@ def read_dataset(directory: str | Path) -> CouplingDataset:
         missing = [c for c in COLUMNS if c not in arrow.column_names]
         if missing:
             raise ConfigError(f"{file}: missing columns {', '.join(missing)}")
-        table = {c: arrow.column(c).to_numpy(zero_copy_only=False) for c in COLUMNS}
+        table = {c: arrow.column(c).to_numpy(zero_copy_only=False)
+                 for c in _present_columns(arrow.column_names)}
         table["segment"] = table["segment"].astype(str)
         actual = content_sha256(table)
         if actual != expected:

@@ -34,6 +34,7 @@ __all__ = [
     "OpenLoopTable",
     "OpenLoopStudy",
     "open_loop_study",
+    "ideal_runs",
 ]
 
 PredictorFactory = Callable[[str], Predictor]
@@ -193,3 +194,24 @@ def open_loop_study(
                     float(rmse(result.delayed[on], result.ideal[on])),
                 ))
     return OpenLoopStudy(OpenLoopTable(tuple(rows)), replays, spec, seed)
+
+
+def ideal_runs(operators: Sequence[int], track: str = "C", seed: int = 0, *,
+               jobs: int | None = None, scheduler: str | None = None
+               ) -> dict[int, dict[str, np.ndarray]]:
+    """The ideal-case (undelayed) episode of each operator: the logs :func:`open_loop_study`
+    replays (``delaycomp evaluate open-loop``).
+
+    Returns
+    -------
+    dict
+        Operator number -> the episode's 10 Hz log.
+    """
+    from delaycomp.evaluate.grid import run_grid
+    from delaycomp.sim.episode import EpisodeConfig
+
+    configs = [EpisodeConfig.make(track=track, operator=op, case="ideal", seed=seed)
+               for op in operators]
+    results = run_grid(configs, jobs=jobs, keep_logs=True, desc="ideal episodes",
+                       scheduler=scheduler)
+    return {op: result.log for op, (_, result) in zip(operators, results, strict=True)}

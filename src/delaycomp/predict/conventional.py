@@ -202,6 +202,9 @@ class ConventionalPredictor:
         the first sample), see :data:`FEATURE_NAMES`.
     rate : float
         ``dx_p/dt`` applied in the last step (:func:`eq11_rhs` of :attr:`features`).
+    send_times_s : tuple of 2 float
+        ``(s_{n-1}, s_n)``: send times of the two samples :attr:`features` come from, s
+        (``t - T = s_n``; nan before the first and second sample).
     """
 
     def __init__(
@@ -233,6 +236,7 @@ class ConventionalPredictor:
         self._outputs: list[float] = []  # x_p at those times
         self.features: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.rate = 0.0
+        self.send_times_s: tuple[float, float] = (math.nan, math.nan)
 
     def _x_p_at(self, t_s: float) -> float:
         """Own output trajectory at ``t_s``: linear between ticks, clamped at both ends."""
@@ -258,6 +262,7 @@ class ConventionalPredictor:
             latest = signal.latest
             if not self._times:  # first sample: start the trajectory at the received value
                 self.features = (latest.value, latest.value, 0.0, 0.0)
+                self.send_times_s = (math.nan, latest.send_time_s)
                 self._record(now_s, latest.value)
                 return latest.value
             previous = signal.previous  # set: the first sample started the trajectory
@@ -266,6 +271,7 @@ class ConventionalPredictor:
                 latest.send_time_s - previous.send_time_s
             )
             self.features = (latest.value, x_p, signal.slope, dx_p)
+            self.send_times_s = (previous.send_time_s, latest.send_time_s)
             self.rate = eq11_rhs(*self.features, self.alpha, self.beta)
         if not self._times:
             return 0.0

@@ -86,6 +86,7 @@ __all__ = [
     "CheckpointError",
     "TrainResult",
     "train",
+    "train_models",
     "save_checkpoint",
     "load_checkpoint",
     "write_history",
@@ -123,6 +124,7 @@ class TrainingSettings(StrictModel):
     batch_size: int = Field(ge=1)
     patience: int = Field(ge=1)
     lam: float = Field(alias="lambda", ge=0.0, le=1e6)
+    physics: Literal["conv", "own"] = "conv"
     threads: int = Field(ge=1)
     seed: int = 0
 
@@ -311,35 +313,62 @@ def _torch_state(threads: int) -> Iterator[None]:
         torch.use_deterministic_algorithms(previous_det)
 
 
-class _Tensors:
-    """Normalised windows, targets and physical target-tick features of one segment."""
+@dataclass(frozen=True)
+class _Batch:
+    """Normalised windows ``x``, targets ``y``, physical target-tick features ``f``; for the
+    ``"own"`` form also the normalised delayed windows ``x_delayed``, their interval in ticks
+    and the mask of windows whose delayed window exists (else all three are None)."""
 
-    def __init__(self, dataset: CouplingDataset, variable: str, segment: str,
-                 profile: TrainingProfile, norm: Normalisation) -> None:
-        w = dataset.windows(variable, segment, profile.window, profile.horizon)
-        if len(w) == 0:
-            raise ConfigError(
-                f"{variable}: segment {segment!r} has no windows of {profile.window} steps "
-                f"with horizon {profile.horizon}"
-            )
-        self.x = torch.from_numpy(norm.features(w.features)).float()
-        self.y = torch.from_numpy(norm.target(w.target)).float()
-        self.f = torch.from_numpy(w.target_features).float()
+    x: torch.Tensor
+    y: torch.Tensor
+    f: torch.Tensor
+    x_delayed: torch.Tensor | None = None
+    interval_ticks: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.y)
 
+    def __getitem__(self, idx: torch.Tensor) -> _Batch:
+        return _Batch(*(None if v is None else v[idx] for v in vars(self).values()))
 
-def _losses(model: RecurrentPredictorNet, x: torch.Tensor, y: torch.Tensor, f: torch.Tensor,
-            norm: Normalisation, alpha: float, beta: float, lam: float
+
+def _tensors(dataset: CouplingDataset, variable: str, segment: str, profile: TrainingProfile,
+             norm: Normalisation) -> _Batch:
+    """All windows of one segment as a :class:`_Batch`."""
+    w = dataset.windows(variable, segment, profile.window, profile.horizon)
+    if len(w) == 0:
+        raise ConfigError(f"{variable}: segment {segment!r} has no windows of {profile.window} "
+                          f"steps with horizon {profile.horizon}")
+    own = {}
+    if profile.physics == "own":
+        d = dataset.delayed_windows(variable, segment, profile.window, profile.horizon)
+        own = {"x_delayed": torch.from_numpy(norm.features(d.features)).float(),
+               "interval_ticks": torch.from_numpy(d.interval_ticks), "valid":
+               torch.from_numpy(d.valid)}
+    return _Batch(torch.from_numpy(norm.features(w.features)).float(),
+                  torch.from_numpy(norm.target(w.target)).float(),
+                  torch.from_numpy(w.target_features).float(), **own)
+
+
+def _losses(model: RecurrentPredictorNet, batch: _Batch, loss: _Loss
             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(total, data_mae, physics_mse, prediction)`` of a batch (normalised units)."""
-    out = model(x)
+    norm = loss.norm
+    out = model(batch.x)
     now, prev = out[:, -1], out[:, -2]
-    scale = norm.target_std
-    residual = physics_residual(now * scale + norm.target_mean, prev * scale + norm.target_mean,
-                                DT_S, f, alpha, beta) / norm.feature_std[_RATE]
-    total, data, phys = pilstm_loss(now, y, residual, lam)
+    own = {}
+    if batch.x_delayed is not None:  # "own" form: the network's prediction at t - T
+        out_delayed = norm.target_inverse(model(batch.x_delayed))
+        last = out_delayed.shape[1] - 1
+        before = out_delayed.gather(1, (last - batch.interval_ticks)[:, None])[:, 0]
+        own = {"xp_delayed": out_delayed[:, -1],
+               "dxp_delayed": (out_delayed[:, -1] - before) / (batch.interval_ticks * DT_S)}
+    residual = physics_residual(norm.target_inverse(now), norm.target_inverse(prev), DT_S,
+                                batch.f, loss.alpha, loss.beta, **own) / norm.feature_std[_RATE]
+    if batch.valid is not None:
+        residual = residual[batch.valid] if bool(batch.valid.any()) else residual[:1] * 0.0
+    total, data, phys = pilstm_loss(now, batch.y, residual, loss.lam)
     return total, data, phys, now
 
 
@@ -382,7 +411,7 @@ def train(
     norm = fit_normalisation(dataset, variable)
     gains = dataset.manifest["predictor"]["gains"][variable]
     alpha, beta = float(gains["alpha"]), float(gains["beta"])
-    train_set, val_set = (_Tensors(dataset, variable, segment, profile, norm)
+    train_set, val_set = (_tensors(dataset, variable, segment, profile, norm)
                           for segment in ("train", "val"))
     arch = Architecture(dense_units=hyper.dense_units, depth=hyper.depth, units=hyper.units,
                         cell=cell, activation=profile.activation)
@@ -403,6 +432,33 @@ def train(
     return TrainResult(model, meta, fit.history)
 
 
+def train_models(dataset: CouplingDataset, profile: TrainingProfile, out: str | Path, *,
+                 cell: Literal["lstm", "gru", "lstm_gru"] = "lstm",
+                 variables: tuple[str, ...] = COUPLING_VARIABLES, progress: bool = True,
+                 report: Callable[[str], None] | None = print) -> dict[str, CheckpointMeta]:
+    """Train and save one network per variable (``delaycomp train`` / ``train-all``).
+
+    Writes ``out/<variable>.safetensors|.json`` (:func:`save_checkpoint`) and the per-epoch log
+    ``out/<variable>_history.csv|.parquet``; ``report`` gets one line per variable.
+
+    Returns
+    -------
+    dict
+        The metadata of each saved checkpoint, by variable.
+    """
+    out, metas = Path(out), {}
+    for variable in variables:
+        result = train(dataset, variable, profile, cell=cell, progress=progress)
+        save_checkpoint(out / variable, result.model, result.meta)
+        write_history(out / f"{variable}_history", result.history)
+        meta = metas[variable] = result.meta
+        if report is not None:
+            report(f"{variable}: best validation RMSE {meta.best_val_loss:.4f} (target stds) at "
+                   f"epoch {meta.best_epoch}/{meta.epochs_run}; wrote {out / variable}"
+                   ".safetensors")
+    return metas
+
+
 @dataclass(frozen=True)
 class _Loss:
     """What the loss of a batch needs besides the network and the batch."""
@@ -421,7 +477,7 @@ class _Fit:
     history: dict[str, list[float]]
 
 
-def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, loss: _Loss,
+def _fit(model: RecurrentPredictorNet, train_set: _Batch, val_set: _Batch, loss: _Loss,
          profile: TrainingProfile, hyper: VariableHyperparameters, desc: str, progress: bool,
          on_epoch: Callable[[int, float], None] | None) -> _Fit:
     """Adam epochs with early stopping on the validation RMSE; keeps the best state (refuses a
@@ -435,7 +491,7 @@ def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, l
         start = time.perf_counter()
         means = _train_epoch(model, optimiser, train_set, order, loss, profile.batch_size,
                              hyper.clip_threshold)
-        val_rmse, val_phys = _validate(model, val_set, loss.norm, loss.alpha, loss.beta)
+        val_rmse, val_phys = _validate(model, val_set, loss)
         row = [epoch, *means, val_rmse, val_phys, time.perf_counter() - start]
         for name, value in zip(HISTORY_COLUMNS, row, strict=True):
             fit.history[name].append(float(value))
@@ -456,15 +512,14 @@ def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, l
 
 
 def _train_epoch(model: RecurrentPredictorNet, optimiser: torch.optim.Optimizer,
-                 data: _Tensors, order: torch.Generator, loss: _Loss, batch_size: int,
+                 data: _Batch, order: torch.Generator, loss: _Loss, batch_size: int,
                  clip_threshold: float) -> list[float]:
     """One pass over shuffled batches; the mean total, data and physics losses."""
     model.train()
     sums = torch.zeros(3)
     batches = torch.randperm(len(data), generator=order).split(batch_size)
     for idx in batches:
-        total, part_data, phys, _ = _losses(model, data.x[idx], data.y[idx], data.f[idx],
-                                            loss.norm, loss.alpha, loss.beta, loss.lam)
+        total, part_data, phys, _ = _losses(model, data[idx], loss)
         optimiser.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip_threshold)
@@ -473,15 +528,13 @@ def _train_epoch(model: RecurrentPredictorNet, optimiser: torch.optim.Optimizer,
     return (sums / len(batches)).tolist()
 
 
-def _validate(model: RecurrentPredictorNet, data: _Tensors, norm: Normalisation, alpha: float,
-              beta: float) -> tuple[float, float]:
+def _validate(model: RecurrentPredictorNet, data: _Batch, loss: _Loss) -> tuple[float, float]:
     """Validation RMSE and physics MSE (normalised units) over all windows."""
     model.eval()
     sq_err, sq_res = 0.0, 0.0
     with torch.no_grad():
         for idx in torch.arange(len(data)).split(1024):
-            _, _, phys, pred = _losses(model, data.x[idx], data.y[idx], data.f[idx], norm,
-                                       alpha, beta, 0.0)
+            _, _, phys, pred = _losses(model, data[idx], loss)
             sq_err += float(((pred - data.y[idx]) ** 2).sum())
             sq_res += float(phys) * len(idx)
     return math.sqrt(sq_err / len(data)), sq_res / len(data)

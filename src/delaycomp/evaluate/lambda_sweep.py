@@ -1,0 +1,237 @@
+"""Sweep of the physics weight ``lambda`` (eq 17) and the form of ``F`` over training seeds.
+
+Does the physics term earn its place? Each *cell* (``lambda``, physics form, training seed)
+trains the four PiLSTM networks (:func:`~delaycomp.predict.training.train_models`, the code of
+``delaycomp train-all``) and scores them on the open-loop Table III protocol
+(:func:`~delaycomp.evaluate.open_loop.open_loop_study`, the code of ``delaycomp evaluate
+open-loop``: the ideal runs of the given operators replayed over the delayed link). A cell's
+score is ``Delta_n`` (%) per variable, the mean over operators, and overall, the mean over
+operators and variables (the Table III "mean").
+
+Across seeds, :func:`summarise` gives per (``lambda``, form) the mean and a two-sided Student
+t interval, ``mean +- t_{(1+c)/2, n-1} s / sqrt(n)`` with ``s`` the sample standard deviation
+of the seeds' scores (``scipy.stats.t``): the spread that training seeds alone produce, which a
+difference between rows must exceed to mean anything.
+
+``lambda = 0`` switches the physics term off, so both forms train the same network there
+(``0 * residual`` adds nothing to the gradient): it is trained once per seed, form ``"none"``.
+
+Outputs in the sweep folder: ``cells/<cell>/`` (models, per-epoch logs, ``table.csv`` of the
+open-loop rows, and ``cell.json`` written last: a cell with it is finished and is not retrained
+on a rerun), ``cells.csv`` (one row per cell), ``summary.csv`` / ``summary.md`` (mean and
+interval half-width per row) and ``lambda_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from delaycomp.config import ConfigError
+from delaycomp.data.datasets import CouplingDataset
+from delaycomp.evaluate.open_loop import OpenLoopTable, open_loop_study
+from delaycomp.predict.physics import PHYSICS_FORMS
+from delaycomp.predict.training import TrainingProfile, train_models
+from delaycomp.signals import COUPLING_VARIABLES
+
+__all__ = ["SweepCell", "SCORE_COLUMNS", "sweep_cells", "cell_scores", "run_cell", "run_sweep",
+           "summarise", "t_interval", "write_sweep", "plot_sweep"]
+
+SCORE_COLUMNS = (*COUPLING_VARIABLES, "mean")
+"""Scores of a cell: mean ``Delta_n`` (%) per variable over the operators, and over all."""
+
+
+@dataclass(frozen=True)
+class SweepCell:
+    """One training of the sweep: physics weight, form of ``F`` (``"none"`` when ``lam`` is 0)
+    and training seed."""
+
+    lam: float
+    physics: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        """Folder name, e.g. ``lam0.01_own_seed2``."""
+        return f"lam{self.lam:g}_{self.physics}_seed{self.seed}"
+
+
+def sweep_cells(lams: Sequence[float], forms: Sequence[str],
+                seeds: Sequence[int]) -> list[SweepCell]:
+    """The cells of a sweep, seed by seed (an interrupted sweep leaves whole seeds).
+
+    Raises
+    ------
+    ConfigError
+        On an empty list, a negative or non-finite ``lambda``, an unknown form or a negative
+        seed (one line naming the option).
+    """
+    for option, values in (("--lambda", lams), ("--physics", forms), ("--seeds", seeds)):
+        if len(values) == 0:
+            raise ConfigError(f"{option}: the list is empty; give at least one value")
+    bad = [v for v in lams if not 0.0 <= v < math.inf]
+    if bad:
+        raise ConfigError(f"--lambda: physics weights must be finite and >= 0, got {bad}")
+    unknown = sorted(set(forms) - set(PHYSICS_FORMS))
+    if unknown:
+        raise ConfigError(f"--physics: unknown form(s) {unknown}; expected some of "
+                          f"{', '.join(PHYSICS_FORMS)}")
+    if min(seeds) < 0:
+        raise ConfigError(f"--seeds: seeds must be >= 0, got {list(seeds)}")
+    rows = [(lam, "none" if lam == 0 else form) for lam in dict.fromkeys(lams)
+            for form in dict.fromkeys(forms)]
+    return [SweepCell(float(lam), form, int(seed)) for seed in dict.fromkeys(seeds)
+            for lam, form in dict.fromkeys(rows)]
+
+
+def cell_scores(table: OpenLoopTable, predictor: str = "pilstm") -> dict[str, float]:
+    """:data:`SCORE_COLUMNS` of one open-loop table: mean ``Delta_n`` per variable and overall."""
+    scores = {v: float(np.mean([table.value(op, v, predictor) for op in table.operators]))
+              for v in table.variables}
+    return scores | {"mean": table.mean(predictor)}
+
+
+def run_cell(cell: SweepCell, dataset: CouplingDataset, profile: TrainingProfile,
+             runs: Mapping[int, Mapping[str, np.ndarray]], out: Path, *,
+             delay: str = "1.25", seed: int = 0, threads: int = 1,
+             report: Callable[[str], None] | None = print) -> dict[str, float]:
+    """Train and score one cell in ``out`` (or read its ``cell.json`` if it is finished).
+
+    Returns
+    -------
+    dict
+        ``lam``, ``physics``, ``seed`` and the :data:`SCORE_COLUMNS`.
+    """
+    from delaycomp.predict.base import make_predictor
+
+    done = out / "cell.json"
+    if done.is_file():
+        record = json.loads(done.read_text(encoding="utf-8"))
+        if {k: record.get(k) for k in ("lam", "physics", "seed")} != asdict(cell):
+            raise ConfigError(f"{done}: written for another cell ({record.get('lam')}, "
+                              f"{record.get('physics')}, {record.get('seed')}); remove it")
+        return record
+    settings = {"lam": cell.lam, "seed": cell.seed, "threads": threads,
+                "physics": "conv" if cell.physics == "none" else cell.physics}
+    train_models(dataset, profile.model_copy(update=settings), out, progress=False,
+                 report=report)
+    study = open_loop_study(
+        runs, {"pilstm": lambda variable: make_predictor("pilstm", variable, models=out)},
+        delay, seed)
+    study.table.to_csv(out / "table.csv")
+    record = asdict(cell) | cell_scores(study.table)
+    done.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    return record
+
+
+def run_sweep(cells: Sequence[SweepCell], dataset: CouplingDataset, profile: TrainingProfile,
+              runs: Mapping[int, Mapping[str, np.ndarray]], out: Path, *,
+              confidence: float = 0.95, report: Callable[[str], None] | None = print,
+              **options) -> list[dict]:
+    """Run (or resume) every cell in ``out/cells/``, rewriting the tables after each one.
+
+    ``options`` go to :func:`run_cell` (``delay``, ``seed``, ``threads``).
+
+    Returns
+    -------
+    list of dict
+        The :func:`summarise` rows.
+    """
+    records: list[dict] = []
+    for i, cell in enumerate(cells, 1):
+        if report is not None:
+            report(f"cell {i}/{len(cells)}: {cell.name}")
+        records.append(run_cell(cell, dataset, profile, runs, out / "cells" / cell.name,
+                                report=report, **options))
+        summary = write_sweep(records, out, confidence)
+    return summary
+
+
+def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+    """Mean and half-width of the two-sided Student t interval (half-width nan for one value).
+
+    ``half = t.ppf((1 + confidence) / 2, n - 1) * std(values, ddof=1) / sqrt(n)``.
+    """
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return float(x.mean()), math.nan
+    half = stats.t.ppf(0.5 + confidence / 2.0, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
+    return float(x.mean()), float(half)
+
+
+def summarise(records: Sequence[Mapping], confidence: float = 0.95) -> list[dict]:
+    """Per (``lam``, ``physics``), in first-seen order: ``n`` seeds and, per score column,
+    the mean and the interval half-width (``<column>_ci``)."""
+    groups: dict[tuple[float, str], list[Mapping]] = {}
+    for r in records:
+        groups.setdefault((float(r["lam"]), r["physics"]), []).append(r)
+    rows = []
+    for (lam, physics), members in groups.items():
+        row: dict = {"lam": lam, "physics": physics, "n": len(members)}
+        for column in SCORE_COLUMNS:
+            row[column], row[f"{column}_ci"] = t_interval([m[column] for m in members],
+                                                          confidence)
+        rows.append(row)
+    return rows
+
+
+def _markdown(summary: Sequence[Mapping], confidence: float) -> str:
+    header = ["lambda", "physics", "seeds", *(f"Delta_n {c} (%)" for c in SCORE_COLUMNS)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in summary:
+        cells = [f"{r[c]:.1f} +- {r[c + '_ci']:.1f}" for c in SCORE_COLUMNS]
+        lines.append("| " + " | ".join([f"{r['lam']:g}", r["physics"], str(r["n"]), *cells])
+                     + " |")
+    return (f"Mean Delta_n over the open-loop operators, mean +- half-width of the "
+            f"{100 * confidence:g} % t interval over training seeds\n\n" + "\n".join(lines) + "\n")
+
+
+def _write_csv(rows: Sequence[Mapping], path: Path) -> None:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_sweep(records: Sequence[Mapping], out: Path, confidence: float = 0.95) -> list[dict]:
+    """Write ``cells.csv``, ``summary.csv``, ``summary.md`` and ``lambda_sweep.png``."""
+    summary = summarise(records, confidence)
+    _write_csv(records, out / "cells.csv")
+    _write_csv(summary, out / "summary.csv")
+    (out / "summary.md").write_text(_markdown(summary, confidence), encoding="utf-8")
+    plot_sweep(summary, out / "lambda_sweep.png")
+    return summary
+
+
+def plot_sweep(summary: Sequence[Mapping], path: Path) -> None:
+    """Mean ``Delta_n`` against ``lambda`` with interval bars, one line per form, one panel
+    per score column (``lambda = 0`` starts every form's line)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SCORE_COLUMNS), figsize=(3.2 * len(SCORE_COLUMNS), 3.2))
+    forms = [f for f in dict.fromkeys(r["physics"] for r in summary) if f != "none"] or ["none"]
+    for ax, column in zip(axes, SCORE_COLUMNS, strict=True):
+        for form in forms:
+            rows = sorted((r for r in summary if r["physics"] in (form, "none")),
+                          key=lambda r: r["lam"])
+            ax.errorbar([r["lam"] for r in rows], [r[column] for r in rows],
+                        yerr=[np.nan_to_num(r[f"{column}_ci"]) for r in rows], marker="o",
+                        capsize=3, label=form)
+        ax.set_xscale("symlog", linthresh=0.01)
+        ax.set_xlabel("lambda")
+        ax.set_title(f"Delta_n {column}")
+    axes[0].set_ylabel("Delta_n (%)")
+    axes[0].legend(title="physics")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

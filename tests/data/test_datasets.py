@@ -8,9 +8,12 @@ import pytest
 from delaycomp.config import ConfigError
 from delaycomp.data.datasets import (
     FEATURE_NAMES,
+    SEND_TIME_COLUMNS,
+    CouplingDataset,
     DatasetSpec,
     SourceSpec,
     build_dataset,
+    content_sha256,
     fit_normalisation,
     make_windows,
     read_dataset,
@@ -156,3 +159,42 @@ def test_missing_manifest_and_short_run_are_clear(tmp_path):
     del logs[("2", "B", 0)]
     with pytest.raises(ValueError, match="no log for source 1"):
         build_dataset(spec, logs, "1.25")
+
+
+def test_send_times_are_those_of_the_newest_sample(dataset):
+    # Constant 1.25 s: the sample sent at tick j arrives at j + 12.5 ticks, so the newest at
+    # tick k was sent at k - 13 and the one before it at k - 14.
+    rows = dataset.rows("x_mv", "train")
+    np.testing.assert_allclose(rows["t_s"] - rows["t_sent_s"], DELAY_TICKS * 0.1, atol=1e-9)
+    np.testing.assert_allclose(rows["t_sent_s"] - rows["t_sent_prev_s"], 0.1, atol=1e-9)
+
+
+def test_delayed_windows_end_at_the_send_time(dataset):
+    window = 10
+    w = dataset.windows("f_ev", "train", window, 0)
+    d = dataset.delayed_windows("f_ev", "train", window, 0)
+    assert len(d) == len(w)
+    # Invalid exactly where the delayed window would start before its run: the first 13
+    # windows of each of the two training runs.
+    first = np.r_[True, np.diff(w.source) != 0]
+    starts = np.flatnonzero(first)
+    expected = np.ones(len(w), dtype=bool)
+    for s in starts:
+        expected[s:s + DELAY_TICKS] = False
+    np.testing.assert_array_equal(d.valid, expected)
+    assert np.all(d.interval_ticks[d.valid] == 1)
+    # A valid delayed window is the window of 13 ticks earlier.
+    i = np.flatnonzero(d.valid)
+    np.testing.assert_array_equal(d.features[i], w.features[i - DELAY_TICKS])
+
+
+def test_data_set_without_send_times_reads_but_has_no_delayed_windows(tmp_path, dataset):
+    old_tables = {v: {c: t[c] for c in t if c not in SEND_TIME_COLUMNS}
+                  for v, t in dataset.tables.items()}
+    manifest = dict(dataset.manifest, sha256={v: content_sha256(t)
+                                              for v, t in old_tables.items()})
+    write_dataset(tmp_path, CouplingDataset(manifest, old_tables))
+    old = read_dataset(tmp_path)
+    assert len(old.windows("x_mv", "train", 10, 0)) == len(dataset.windows("x_mv", "train", 10, 0))
+    with pytest.raises(ConfigError, match="no send times"):
+        old.delayed_windows("x_mv", "train", 10, 0)

@@ -69,3 +69,56 @@ def test_loss_on_tensors_is_differentiable():
     total.backward()
     # d/dp [ (|p1| + |p2 - 3|)/2 + mean(4 p^2) ] = [0.5 + 4 p1, -0.5 + 4 p2]
     np.testing.assert_allclose(pred.grad.numpy(), [4.5, 7.5])
+
+
+def _own_dde_trajectory(x, lag, dt, alpha, beta, x_p0=0.3):
+    """x_p of eq 11 with its own delayed prediction: x_p[k] = x_p[k-1] + dt F_k, where F_k reads
+    x, x_p and their backward differences at the delayed tick k - lag."""
+    x_p = np.full(len(x), x_p0)
+    for k in range(lag + 1, len(x)):
+        j = k - lag
+        rhs = dde_rhs(x[j], x_p[j], (x[j] - x[j - 1]) / dt, (x_p[j] - x_p[j - 1]) / dt,
+                      alpha, beta)
+        x_p[k] = x_p[k - 1] + dt * rhs
+    return x_p
+
+
+def _own_residual(x, x_p, lag, dt, alpha, beta):
+    """The "own" form's residual at ticks lag + 1 .. N - 1; the features' x_p columns hold
+    garbage (the own form must not read them)."""
+    k = np.arange(lag + 1, len(x))
+    j = k - lag
+    garbage = np.full(len(k), 1e3)
+    features = np.stack([x[j], garbage, (x[j] - x[j - 1]) / dt, garbage], axis=-1)
+    return physics_residual(x_p[k], x_p[k - 1], dt, features, alpha, beta,
+                            xp_delayed=x_p[j], dxp_delayed=(x_p[j] - x_p[j - 1]) / dt)
+
+
+def test_own_form_residual_is_zero_on_a_trajectory_of_the_dde():
+    dt, lag, alpha, beta = 0.1, 3, 0.5, 2.0
+    t = dt * np.arange(60)
+    x = 0.05 * np.sin(0.7 * t) + 0.01 * t
+    x_p = _own_dde_trajectory(x, lag, dt, alpha, beta)
+    np.testing.assert_allclose(_own_residual(x, x_p, lag, dt, alpha, beta), 0.0, atol=1e-12)
+
+
+def test_own_form_residual_of_a_perturbed_trajectory_by_hand():
+    # Raise x_p at tick k0 by e = 0.01. Left-hand side (x_p[k] - x_p[k-1]) / dt: +e/dt at k0,
+    # -e/dt at k0 + 1. F at k0 + lag reads x_p(t-T) = x_p[k0] + e and dx_p/dt(t-T) + e/dt, so
+    # F changes by -beta e - alpha e/dt and the residual by +beta e + alpha e/dt = 0.02 + 0.05;
+    # at k0 + lag + 1 dx_p/dt(t-T) drops by e/dt: residual -alpha e/dt = -0.05.
+    dt, lag, alpha, beta, e, k0 = 0.1, 3, 0.5, 2.0, 0.01, 20
+    t = dt * np.arange(60)
+    x = 0.05 * np.sin(0.7 * t) + 0.01 * t
+    x_p = _own_dde_trajectory(x, lag, dt, alpha, beta)
+    x_p[k0] += e
+    residual = _own_residual(x, x_p, lag, dt, alpha, beta)
+    expected = np.zeros(len(residual))
+    at = np.array([k0, k0 + 1, k0 + lag, k0 + lag + 1]) - (lag + 1)
+    expected[at] = [e / dt, -e / dt, beta * e + alpha * e / dt, -alpha * e / dt]
+    np.testing.assert_allclose(residual, expected, atol=1e-9)
+
+
+def test_own_form_needs_both_delayed_quantities():
+    with pytest.raises(ValueError, match="both"):
+        physics_residual(1.0, 0.0, 0.1, np.zeros(4), 0.5, 2.0, xp_delayed=1.0)

@@ -173,3 +173,28 @@ def test_diverging_training_is_a_clear_error(dataset):
     with pytest.raises(ValueError, match="never finite"):
         train(dataset, "x_mv", profile(epochs=3, patience=2), hyperparameters=wild,
               progress=False)
+
+
+def test_own_physics_form_round_trips_through_the_checkpoint(tmp_path, dataset):
+    result = train(dataset, "x_mv", profile(epochs=2, lam=0.1, physics="own"), progress=False)
+    assert result.meta.training.physics == "own"
+    _, meta_path = save_checkpoint(tmp_path / "x_mv", result.model, result.meta)
+    assert json.loads(meta_path.read_text())["training"]["physics"] == "own"
+    _, meta = load_checkpoint(tmp_path / "x_mv")
+    assert meta == result.meta
+    assert profile().physics == "conv"  # the default: the conventional predictor's x_p
+
+
+def test_own_physics_term_pulls_the_own_residual_down(dataset):
+    free = train(dataset, "x_mv", profile(physics="own"), progress=False)
+    tied = train(dataset, "x_mv", profile(physics="own", lam=10.0), progress=False)
+    assert tied.history["train_physics_mse"][-1] < 0.5 * free.history["train_physics_mse"][-1]
+    # lambda 0: the own form's residual is logged, not weighted, so the network is the same
+    # as the conv form's.
+    conv = train(dataset, "x_mv", profile(), progress=False)
+    assert free.history["train_loss"] == conv.history["train_loss"]
+
+
+def test_unknown_physics_form_is_refused():
+    with pytest.raises(ValueError, match="physics"):
+        profile(physics="model")

@@ -38,7 +38,7 @@ from delaycomp.config import ConfigError
 from delaycomp.data.datasets import CouplingDataset
 from delaycomp.evaluate.open_loop import OpenLoopTable, open_loop_study
 from delaycomp.predict.physics import PHYSICS_FORMS
-from delaycomp.predict.training import TrainingProfile, train_models
+from delaycomp.predict.training import TrainingProfile, torch_state, train_models
 from delaycomp.signals import COUPLING_VARIABLES
 
 __all__ = ["SweepCell", "SCORE_COLUMNS", "sweep_cells", "cell_scores", "run_cell", "run_sweep",
@@ -135,7 +135,8 @@ def run_sweep(cells: Sequence[SweepCell], dataset: CouplingDataset, profile: Tra
               runs: Mapping[int, Mapping[str, np.ndarray]], out: Path, *,
               confidence: float = 0.95, report: Callable[[str], None] | None = print,
               **options) -> list[dict]:
-    """Run (or resume) every cell in ``out/cells/``, rewriting the tables after each one.
+    """Run (or resume) every cell in ``out/cells/``, rewriting the tables after each one and
+    the figure at the end.
 
     ``options`` go to :func:`run_cell` (``delay``, ``seed``, ``threads``).
 
@@ -145,12 +146,13 @@ def run_sweep(cells: Sequence[SweepCell], dataset: CouplingDataset, profile: Tra
         The :func:`summarise` rows.
     """
     records: list[dict] = []
-    for i, cell in enumerate(cells, 1):
-        if report is not None:
-            report(f"cell {i}/{len(cells)}: {cell.name}")
-        records.append(run_cell(cell, dataset, profile, runs, out / "cells" / cell.name,
-                                report=report, **options))
-        summary = write_sweep(records, out, confidence)
+    with torch_state(options.get("threads", 1)):
+        for i, cell in enumerate(cells, 1):
+            if report is not None:
+                report(f"cell {i}/{len(cells)}: {cell.name}")
+            records.append(run_cell(cell, dataset, profile, runs, out / "cells" / cell.name,
+                                    report=report, **options))
+            summary = write_sweep(records, out, confidence, figure=i == len(cells))
     return summary
 
 
@@ -200,13 +202,16 @@ def _write_csv(rows: Sequence[Mapping], path: Path) -> None:
         writer.writerows(rows)
 
 
-def write_sweep(records: Sequence[Mapping], out: Path, confidence: float = 0.95) -> list[dict]:
-    """Write ``cells.csv``, ``summary.csv``, ``summary.md`` and ``lambda_sweep.png``."""
+def write_sweep(records: Sequence[Mapping], out: Path, confidence: float = 0.95, *,
+                figure: bool = True) -> list[dict]:
+    """Write ``cells.csv``, ``summary.csv``, ``summary.md`` and (``figure``)
+    ``lambda_sweep.png``; return the :func:`summarise` rows."""
     summary = summarise(records, confidence)
     _write_csv(records, out / "cells.csv")
     _write_csv(summary, out / "summary.csv")
     (out / "summary.md").write_text(_markdown(summary, confidence), encoding="utf-8")
-    plot_sweep(summary, out / "lambda_sweep.png")
+    if figure:
+        plot_sweep(summary, out / "lambda_sweep.png")
     return summary
 
 

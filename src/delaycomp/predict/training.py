@@ -18,6 +18,10 @@ One network per coupling variable, trained on the windows of a
   run-time predictor must then return the previous tick's prediction and ignore the newest
   arrival, and ``F`` at the target's tick depends on a sample the network has not seen, so the
   physics term cannot be satisfied from the inputs.
+- ``physics`` (default ``"conv"``): which ``x_p(t-T)``, ``dx_p/dt(t-T)`` enter ``F``: the
+  conventional predictor's (input features) or, ``"own"``, the network's own prediction for
+  the delayed instant, from a second pass on the window ending at ``t - T`` (the data set's
+  send times; :mod:`delaycomp.predict.physics`). Recorded in the checkpoint's ``training``.
 - ``lambda`` default 0.01. The physics term pulls the predicted rate towards eq 11's rate, the
   thing the network should improve on, so it is a regulariser, not a target.
 - Both measured on simulator data (default :class:`~delaycomp.data.datasets.DatasetSpec`,
@@ -87,6 +91,7 @@ __all__ = [
     "TrainResult",
     "train",
     "train_models",
+    "torch_state",
     "save_checkpoint",
     "load_checkpoint",
     "write_history",
@@ -300,8 +305,13 @@ class TrainResult:
 
 
 @contextlib.contextmanager
-def _torch_state(threads: int) -> Iterator[None]:
-    """Fixed thread count and deterministic algorithms, restored on exit."""
+def torch_state(threads: int) -> Iterator[None]:
+    """Fixed thread count and deterministic algorithms, restored on exit.
+
+    Switching deterministic algorithms on and off costs about 0.4 s each way; a caller that
+    trains many networks holds this once around them all (the inner ones then change
+    nothing).
+    """
     previous_threads = torch.get_num_threads()
     previous_det = torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(threads)
@@ -415,7 +425,7 @@ def train(
                           for segment in ("train", "val"))
     arch = Architecture(dense_units=hyper.dense_units, depth=hyper.depth, units=hyper.units,
                         cell=cell, activation=profile.activation)
-    with _torch_state(profile.threads):
+    with torch_state(profile.threads):
         torch.manual_seed(profile.seed)
         model = RecurrentPredictorNet.from_architecture(arch)
         fit = _fit(model, train_set, val_set, _Loss(norm, alpha, beta, profile.lam), profile,

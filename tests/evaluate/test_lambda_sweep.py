@@ -1,0 +1,145 @@
+"""The lambda x physics form x seed sweep: cells, aggregation by hand, resume, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from delaycomp.cli import main
+from delaycomp.config import ConfigError
+from delaycomp.data.datasets import DatasetSpec, SourceSpec, build_dataset, synthetic_logs
+from delaycomp.evaluate import lambda_sweep
+from delaycomp.evaluate.lambda_sweep import (
+    SweepCell,
+    cell_scores,
+    run_sweep,
+    summarise,
+    sweep_cells,
+    t_interval,
+)
+from delaycomp.evaluate.open_loop import OpenLoopRow, OpenLoopTable
+from delaycomp.predict.training import TrainingProfile, VariableHyperparameters
+from delaycomp.signals import COUPLING_VARIABLES
+
+torch.set_num_threads(1)
+
+T_975_2 = 4.302652729911275  # Student t quantile 0.975 with 2 degrees of freedom (tables)
+
+
+def test_cells_collapse_lambda_zero_and_go_seed_by_seed():
+    cells = sweep_cells([0.0, 0.1], ["conv", "own"], [0, 1])
+    assert [(c.lam, c.physics, c.seed) for c in cells] == [
+        (0.0, "none", 0), (0.1, "conv", 0), (0.1, "own", 0),
+        (0.0, "none", 1), (0.1, "conv", 1), (0.1, "own", 1)]
+    assert cells[2].name == "lam0.1_own_seed0"
+
+
+@pytest.mark.parametrize(("lams", "forms", "seeds", "message"), [
+    ([], ["conv"], [0], "--lambda: the list is empty"),
+    ([0.1], [], [0], "--physics: the list is empty"),
+    ([0.1], ["conv"], [], "--seeds: the list is empty"),
+    ([-0.1], ["conv"], [0], "finite and >= 0"),
+    ([math.nan], ["conv"], [0], "finite and >= 0"),
+    ([0.1], ["mine"], [0], "unknown form"),
+])
+def test_bad_sweep_input_is_one_clear_error(lams, forms, seeds, message):
+    with pytest.raises(ConfigError, match=message):
+        sweep_cells(lams, forms, seeds)
+
+
+def test_t_interval_by_hand():
+    # mean 2, sample std 1, n 3: half-width t_{0.975, 2} / sqrt(3).
+    mean, half = t_interval([1.0, 2.0, 3.0])
+    assert mean == 2.0 and half == pytest.approx(T_975_2 / math.sqrt(3))
+    assert math.isnan(t_interval([5.0])[1])
+
+
+def _record(lam, physics, seed, base):
+    return {"lam": lam, "physics": physics, "seed": seed,
+            **{c: base + i for i, c in enumerate((*COUPLING_VARIABLES, "mean"))}}
+
+
+def test_summary_by_hand():
+    records = [_record(0.1, "own", s, b) for s, b in enumerate((10.0, 20.0, 60.0))]
+    records.append(_record(0.0, "none", 0, 5.0))
+    own, none = summarise(records)
+    assert (own["lam"], own["physics"], own["n"]) == (0.1, "own", 3)
+    # x_mv: 10, 20, 60 -> mean 30, sample std sqrt(((-20)^2 + (-10)^2 + 30^2) / 2) = sqrt(700).
+    assert own["x_mv"] == pytest.approx(30.0)
+    assert own["x_mv_ci"] == pytest.approx(T_975_2 * math.sqrt(700.0) / math.sqrt(3))
+    assert own["mean"] == pytest.approx(34.0)  # every column is offset by its position
+    assert none["n"] == 1 and none["f_ew"] == 8.0 and math.isnan(none["f_ew_ci"])
+
+
+def test_cell_scores_by_hand():
+    rows = [OpenLoopRow(op, v, "pilstm", 10.0 * op + i, 0.0, 1.0)
+            for op in (1, 2) for i, v in enumerate(COUPLING_VARIABLES)]
+    scores = cell_scores(OpenLoopTable(tuple(rows)))
+    # x_mv: (10 + 20) / 2; f_ew: (13 + 23) / 2; overall: the mean of 10..13 and 20..23.
+    assert scores["x_mv"] == 15.0 and scores["f_ew"] == 18.0 and scores["mean"] == 16.5
+
+
+TINY = VariableHyperparameters(learning_rate=0.01, dense_units=4, depth=1, units=4,
+                               clip_threshold=1.0)
+PROFILE = TrainingProfile(epochs=1, batch_size=64, patience=1, lam=0.01, threads=1, window=10,
+                          horizon=0, variables={v: TINY for v in COUPLING_VARIABLES})
+
+
+@pytest.fixture(scope="module")
+def small_data():
+    spec = DatasetSpec(
+        train=(SourceSpec(operator="1", track="A", start_s=3.0, duration_s=10.0),),
+        tests=(SourceSpec(operator="4", track="C", start_s=5.0, duration_s=5.0),),
+    )
+    runs = {1: synthetic_logs(DatasetSpec(train=(
+        SourceSpec(operator="9", track="Z", start_s=0.0, duration_s=8.0),)))[("9", "Z", 0)]}
+    return build_dataset(spec, synthetic_logs(spec), "1.25"), runs
+
+
+def test_sweep_end_to_end_and_resume(tmp_path, small_data, monkeypatch):
+    dataset, runs = small_data
+    cells = sweep_cells([0.1], ["own"], [0, 1])
+    summary = run_sweep(cells, dataset, PROFILE, runs, tmp_path, report=None)
+    assert [(r["lam"], r["physics"], r["n"]) for r in summary] == [(0.1, "own", 2)]
+    with (tmp_path / "cells.csv").open() as fh:
+        own = [float(r["mean"]) for r in csv.DictReader(fh)]
+    assert len(own) == 2
+    # Two seeds: mean +- t_{0.975, 1} s / sqrt(2) with s = |a - b| / sqrt(2).
+    assert summary[0]["mean"] == pytest.approx(np.mean(own))
+    assert summary[0]["mean_ci"] == pytest.approx(12.706204736174698 * abs(own[1] - own[0]) / 2)
+    meta = json.loads((tmp_path / "cells" / "lam0.1_own_seed1" / "x_mv.json").read_text())
+    assert (meta["training"]["physics"], meta["training"]["lambda"],
+            meta["training"]["seed"], meta["training"]["threads"]) == ("own", 0.1, 1, 1)
+    assert "+-" in (tmp_path / "summary.md").read_text()
+    assert (tmp_path / "lambda_sweep.png").stat().st_size > 0
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished cell was retrained")
+
+    monkeypatch.setattr(lambda_sweep, "train_models", no_training)
+    again = run_sweep(cells, dataset, PROFILE, runs, tmp_path, report=None)
+    assert again == summary
+
+
+def test_a_cell_folder_of_another_cell_is_refused(tmp_path, small_data):
+    dataset, runs = small_data
+    (tmp_path / "cell.json").write_text(json.dumps({"lam": 0.5, "physics": "own", "seed": 0}))
+    with pytest.raises(ConfigError, match="another cell"):
+        lambda_sweep.run_cell(SweepCell(0.1, "own", 0), dataset, PROFILE, runs, tmp_path,
+                              report=None)
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    (["--lambda", "0,-0.1"], "finite and >= 0"),
+    (["--physics", "conv,theirs"], "unknown form"),
+])
+def test_cli_bad_input_is_one_line(tmp_path, capsys, option, message):
+    code = main(["evaluate", "lambda-sweep", "--data", str(tmp_path), "--out",
+                 str(tmp_path / "out"), *option])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and message in err

@@ -143,3 +143,15 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, option, message):
                  str(tmp_path / "out"), *option])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and message in err
+
+
+def test_cli_refuses_a_sweep_folder_of_another_protocol(tmp_path, capsys, small_data):
+    dataset, _ = small_data
+    dataset.save(tmp_path / "data")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps({"basis": {"delay": "1.0", "track": "C"}}))
+    code = main(["evaluate", "lambda-sweep", "--data", str(tmp_path / "data"), "--out",
+                 str(out), "--physics", "conv"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "another" in err and "delay" in err

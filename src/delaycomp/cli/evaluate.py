@@ -165,18 +165,35 @@ def _lambda_sweep(args: argparse.Namespace) -> int:
             dataset.delayed_windows(dataset.variables[0], "train", profile.window, 0)
         except ConfigError as err:
             raise ConfigError(f"--data {args.data}: {err}") from None
+    basis = _sweep_basis(args, profile.model_dump(by_alias=True), dataset.manifest["sha256"])
     runs = ideal_runs(args.operators, args.track, args.seed, jobs=args.jobs)
     args.out.mkdir(parents=True, exist_ok=True)
     _write_json(args.out / "config.json", {
         "command": "evaluate lambda-sweep",
         "options": {k: (str(v) if isinstance(v, Path) else v)
                     for k, v in vars(args).items() if k not in ("func", "command", "study")},
-        "profile": profile.model_dump(by_alias=True), "versions": versions()})
+        "basis": basis, "versions": versions()})
     run_sweep(cells, dataset, profile, runs, args.out, delay=args.delay, seed=args.seed,
               threads=args.threads)
     print((args.out / "summary.md").read_text(encoding="utf-8"))
     print(f"wrote cells.csv, summary.csv, summary.md, lambda_sweep.png to {args.out}")
     return 0
+
+
+def _sweep_basis(args: argparse.Namespace, profile: dict, data_sha256: dict) -> dict:
+    """What every cell of a sweep folder shares (profile, data, open-loop protocol); refuses a
+    folder whose ``config.json`` records another, so a rerun never mixes cells."""
+    basis = json.loads(json.dumps({
+        "profile": profile, "data_sha256": data_sha256, "delay": args.delay,
+        "operators": args.operators, "track": args.track, "seed": args.seed}))
+    path = args.out / "config.json"
+    previous = json.loads(path.read_text(encoding="utf-8")).get("basis") if path.is_file() \
+        else None
+    changed = [k for k in basis if previous is not None and previous.get(k) != basis[k]]
+    if changed:
+        raise ConfigError(f"--out {args.out}: its cells were made with another "
+                          f"{', '.join(changed)} ({path}); give a new --out")
+    return basis
 
 
 def _check_inputs(track: str, operators: list[str]) -> None:

@@ -35,8 +35,15 @@ train/validation cut: inputs and target lie in one segment of one run.
 Normalisation: z-scores of the four features and the target, fitted on the training segment
 only (:func:`fit_normalisation`) and stored with each model.
 
+Send times: each row also records the send times ``s_n = t - T`` and ``s_{n-1}`` of the two
+samples its features come from (:data:`SEND_TIME_COLUMNS`, from the conventional predictor's
+:attr:`~delaycomp.predict.conventional.ConventionalPredictor.send_times_s`), so that training
+can find, per row and for any delay model, the window that ended at ``t - T``
+(:meth:`CouplingDataset.delayed_windows`, the ``"own"`` physics form of
+:mod:`delaycomp.predict.physics`). Data sets written before these columns existed still load.
+
 On disk (:func:`write_dataset`, :func:`read_dataset`): one Parquet file per coupling variable
-(``<variable>.parquet``, the per-tick rows of :data:`COLUMNS`) and ``manifest.json`` naming the
+(``<variable>.parquet``, the per-tick rows of :data:`COLUMNS` and the send times) and ``manifest.json`` naming the
 columns and units, the spec and delay, the sources, the split sizes and the SHA-256 of each
 file's content, verified on reading.
 """

@@ -6,8 +6,9 @@
   conventional predictor and write the Parquet data set. ``--synthetic`` uses stand-in signals
   instead of the simulator (smoke runs).
 - ``train --variable V --arch lstm|gru|lstm_gru --data DIR --out DIR [--lambda L]
-  [--physics conv|own] [--profile paper|quick] [--config FILE] [--seed N]``: train one network, write
-  ``DIR/V.safetensors``, ``DIR/V.json`` and the per-epoch log ``DIR/V_history.csv|.parquet``.
+  [--physics conv|own] [--profile paper|quick] [--config FILE] [--seed N]``: train one
+  network, write ``DIR/V.safetensors``, ``DIR/V.json`` and the per-epoch log
+  ``DIR/V_history.csv|.parquet``.
 - ``train-all``: the same for the four coupling variables.
 - ``tune --variable V --trials N --data DIR --out FILE [--storage URL] [--study-name NAME]
   [--sampler gp|tpe] [--sampler-seed N] [--no-prune] [--heartbeat S]``: Bayesian optimisation

@@ -43,9 +43,9 @@ can find, per row and for any delay model, the window that ended at ``t - T``
 :mod:`delaycomp.predict.physics`). Data sets written before these columns existed still load.
 
 On disk (:func:`write_dataset`, :func:`read_dataset`): one Parquet file per coupling variable
-(``<variable>.parquet``, the per-tick rows of :data:`COLUMNS` and the send times) and ``manifest.json`` naming the
-columns and units, the spec and delay, the sources, the split sizes and the SHA-256 of each
-file's content, verified on reading.
+(``<variable>.parquet``, the per-tick rows of :data:`COLUMNS` and the send times) and
+``manifest.json`` naming the columns and units, the spec and delay, the sources, the split
+sizes and the SHA-256 of each file's content, verified on reading.
 """
 
 from __future__ import annotations

@@ -198,3 +198,21 @@ def test_data_set_without_send_times_reads_but_has_no_delayed_windows(tmp_path, 
     assert len(old.windows("x_mv", "train", 10, 0)) == len(dataset.windows("x_mv", "train", 10, 0))
     with pytest.raises(ConfigError, match="no send times"):
         old.delayed_windows("x_mv", "train", 10, 0)
+
+
+def test_delayed_windows_follow_a_varying_delay_with_loss():
+    spec = small_spec()
+    data = build_dataset(spec, synthetic_logs(spec), "1.0+-0.25,loss=0.3", seed=1)
+    window = 10
+    rows = data.rows("x_mw", "train")
+    w = data.windows("x_mw", "train", window, 0)
+    d = data.delayed_windows("x_mw", "train", window, 0)
+    assert d.valid.mean() > 0.8 and set(np.unique(d.interval_ticks[d.valid])) > {1}
+    feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
+    for i in np.flatnonzero(d.valid)[::7]:
+        target = np.flatnonzero((rows["t_s"] == w.t_s[i]) & (rows["source"] == w.source[i]))[0]
+        sent = np.flatnonzero((np.abs(rows["t_s"] - rows["t_sent_s"][target]) < 1e-9)
+                              & (rows["source"] == w.source[i]))[0]
+        np.testing.assert_array_equal(d.features[i], feats[sent - window + 1:sent + 1])
+        gap = rows["t_sent_s"][target] - rows["t_sent_prev_s"][target]
+        assert d.interval_ticks[i] == round(gap / 0.1)

@@ -155,3 +155,16 @@ def test_cli_refuses_a_sweep_folder_of_another_protocol(tmp_path, capsys, small_
                  str(out), "--physics", "conv"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "another" in err and "delay" in err
+
+
+def test_paired_differences_by_hand():
+    # Seed offsets cancel: lambda 0 scores 10, 20, 60; lambda 0.1 scores 12, 21, 63 -> the
+    # differences 2, 1, 3: mean 2, sample std 1.
+    records = [_record(0.0, "none", s, b) for s, b in enumerate((10.0, 20.0, 60.0))]
+    records += [_record(0.1, "own", s, b) for s, b in enumerate((12.0, 21.0, 63.0))]
+    records.append(_record(0.1, "own", 7, 0.0))  # no lambda = 0 cell of seed 7: left out
+    (row,) = lambda_sweep.paired_differences(records)
+    assert (row["lam"], row["physics"], row["n"]) == (0.1, "own", 3)
+    assert row["mean"] == pytest.approx(2.0) and row["x_mv"] == pytest.approx(2.0)
+    assert row["mean_ci"] == pytest.approx(T_975_2 / math.sqrt(3))
+    assert lambda_sweep.paired_differences(records[3:]) == []

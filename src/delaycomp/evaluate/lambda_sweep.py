@@ -16,10 +16,15 @@ difference between rows must exceed to mean anything.
 ``lambda = 0`` switches the physics term off, so both forms train the same network there
 (``0 * residual`` adds nothing to the gradient): it is trained once per seed, form ``"none"``.
 
+Rows share their seeds (same initialisation and batch order), so :func:`paired_differences`
+also gives each row's difference from ``lambda = 0`` seed by seed with its t interval: the
+test of "did the physics term change the score", narrower than comparing two rows' intervals.
+
 Outputs in the sweep folder: ``cells/<cell>/`` (models, per-epoch logs, ``table.csv`` of the
 open-loop rows, and ``cell.json`` written last: a cell with it is finished and is not retrained
-on a rerun), ``cells.csv`` (one row per cell), ``summary.csv`` / ``summary.md`` (mean and
-interval half-width per row) and ``lambda_sweep.png``.
+on a rerun), ``cells.csv`` (one row per cell), ``summary.csv`` (mean and interval half-width
+per row), ``paired.csv`` (the paired differences), ``summary.md`` (both tables) and
+``lambda_sweep.png``.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ from delaycomp.predict.training import TrainingProfile, torch_state, train_model
 from delaycomp.signals import COUPLING_VARIABLES
 
 __all__ = ["SweepCell", "SCORE_COLUMNS", "sweep_cells", "cell_scores", "run_cell", "run_sweep",
-           "summarise", "t_interval", "write_sweep", "plot_sweep"]
+           "summarise", "paired_differences", "t_interval", "write_sweep", "plot_sweep"]
 
 SCORE_COLUMNS = (*COUPLING_VARIABLES, "mean")
 """Scores of a cell: mean ``Delta_n`` (%) per variable over the operators, and over all."""
@@ -184,15 +189,38 @@ def summarise(records: Sequence[Mapping], confidence: float = 0.95) -> list[dict
     return rows
 
 
-def _markdown(summary: Sequence[Mapping], confidence: float) -> str:
-    header = ["lambda", "physics", "seeds", *(f"Delta_n {c} (%)" for c in SCORE_COLUMNS)]
+def paired_differences(records: Sequence[Mapping], confidence: float = 0.95) -> list[dict]:
+    """Per (``lam``, ``physics``) other than ``lambda = 0``: the score minus the ``lambda = 0``
+    score of the *same* seed, summarised like :func:`summarise` (seeds without a
+    ``lambda = 0`` cell are left out). A seed shares initialisation and batch order across
+    rows, so the paired interval is the one that tells whether the physics term changed the
+    score; empty when the sweep has no ``lambda = 0`` cell."""
+    reference = {r["seed"]: r for r in records if float(r["lam"]) == 0.0}
+    diffs = [{"lam": r["lam"], "physics": r["physics"], "seed": r["seed"],
+              **{c: r[c] - reference[r["seed"]][c] for c in SCORE_COLUMNS}}
+             for r in records if float(r["lam"]) != 0.0 and r["seed"] in reference]
+    return summarise(diffs, confidence)
+
+
+def _markdown_table(rows: Sequence[Mapping], label: str) -> str:
+    header = ["lambda", "physics", "seeds", *(f"{label} {c} (%)" for c in SCORE_COLUMNS)]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for r in summary:
+    for r in rows:
         cells = [f"{r[c]:.1f} +- {r[c + '_ci']:.1f}" for c in SCORE_COLUMNS]
         lines.append("| " + " | ".join([f"{r['lam']:g}", r["physics"], str(r["n"]), *cells])
                      + " |")
-    return (f"Mean Delta_n over the open-loop operators, mean +- half-width of the "
-            f"{100 * confidence:g} % t interval over training seeds\n\n" + "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(summary: Sequence[Mapping], paired: Sequence[Mapping], confidence: float) -> str:
+    text = (f"Mean Delta_n over the open-loop operators, mean +- half-width of the "
+            f"{100 * confidence:g} % t interval over training seeds\n\n"
+            + _markdown_table(summary, "Delta_n"))
+    if paired:
+        text += ("\nPaired against lambda = 0 (same seed): difference of Delta_n, mean +- "
+                 "half-width of its t interval (> 0: the physics term made it worse)\n\n"
+                 + _markdown_table(paired, "diff"))
+    return text
 
 
 def _write_csv(rows: Sequence[Mapping], path: Path) -> None:
@@ -206,10 +234,12 @@ def write_sweep(records: Sequence[Mapping], out: Path, confidence: float = 0.95,
                 figure: bool = True) -> list[dict]:
     """Write ``cells.csv``, ``summary.csv``, ``summary.md`` and (``figure``)
     ``lambda_sweep.png``; return the :func:`summarise` rows."""
-    summary = summarise(records, confidence)
+    summary, paired = summarise(records, confidence), paired_differences(records, confidence)
     _write_csv(records, out / "cells.csv")
     _write_csv(summary, out / "summary.csv")
-    (out / "summary.md").write_text(_markdown(summary, confidence), encoding="utf-8")
+    if paired:
+        _write_csv(paired, out / "paired.csv")
+    (out / "summary.md").write_text(_markdown(summary, paired, confidence), encoding="utf-8")
     if figure:
         plot_sweep(summary, out / "lambda_sweep.png")
     return summary

@@ -122,8 +122,9 @@ def test_sweep_end_to_end_and_resume(tmp_path, small_data, monkeypatch):
         raise AssertionError("a finished cell was retrained")
 
     monkeypatch.setattr(lambda_sweep, "train_models", no_training)
-    again = run_sweep(cells, dataset, PROFILE, runs, tmp_path, report=None)
-    assert again == summary
+    again = [lambda_sweep.run_cell(c, dataset, PROFILE, runs, tmp_path / "cells" / c.name,
+                                   report=None)["mean"] for c in cells]
+    assert again == own
 
 
 def test_a_cell_folder_of_another_cell_is_refused(tmp_path, small_data):

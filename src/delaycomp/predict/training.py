@@ -29,14 +29,14 @@ One network per coupling variable, trained on the windows of a
   four variables and the three test sets' windows, two seeds; conventional predictor 99.9 %):
   ``horizon`` 0 / 1 at ``lambda = 0.01``: 63.9 / 72.1 %. For ``lambda`` this is superseded
   by ``delaycomp evaluate lambda-sweep`` (:mod:`delaycomp.evaluate.lambda_sweep`; open-loop
-  Table III protocol, quick profile, training seeds 0-2, mean +- 95 % t interval):
-  ``lambda`` 0 / 0.01 / 0.1: 61.7 +- 2.9 / 63.5 +- 3.4 / 70.9 +- 4.8 % with the ``"conv"``
-  form, 61.6 +- 1.8 (0.01) and 65.3 +- 2.0 % (0.1) with ``"own"``; paired by seed against
-  ``lambda = 0``, +1.9 +- 0.8 points at 0.01 (conv; own 0.0 +- 1.2). So ``lambda = 0.01``
+  Table III protocol, quick profile, training seeds 0-3, mean +- 95 % t interval):
+  ``lambda`` 0 / 0.01 / 0.1: 61.7 +- 1.5 / 63.0 +- 2.3 / 71.8 +- 3.8 % with the ``"conv"``
+  form, 61.7 +- 0.9 (0.01) and 65.8 +- 2.0 % (0.1) with ``"own"``; paired by seed against
+  ``lambda = 0``, +1.3 +- 1.7 points at 0.01 (conv; own 0.0 +- 0.6). So ``lambda = 0.01``
   (kept as the paper's PiLSTM) no longer helps on this simulator, and from 0.1 on the network
-  inherits eq 11's ringing (conv form: +9.2 +- 6.6 points). An earlier simulator version
-  (conventional 152 %, three seeds) had ``lambda`` 0 / 0.01 / 0.03 / 0.1 / 0.3 / 1: 91.2 /
-  82.6 / 88.3 / 116.5 / 129.2 / 135.3 %. Revisit when the simulator changes.
+  inherits eq 11's ringing (conv form: +10.0 +- 4.3 points, own +4.1 +- 2.1). An earlier
+  simulator version (conventional 152 %, three seeds) had ``lambda`` 0 / 0.01 / 0.03 / 0.1 /
+  0.3 / 1: 91.2 / 82.6 / 88.3 / 116.5 / 129.2 / 135.3 %. Revisit when the simulator changes.
 - Adam with the Table I initial learning rate (constant), gradient-norm clipping at the Table I
   threshold, full backpropagation through time over each 50-step window, mini-batches of
   windows in a seeded random order. Batch 64 (31 steps per epoch on the protocol's 1950

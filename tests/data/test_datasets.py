@@ -8,9 +8,12 @@ import pytest
 from delaycomp.config import ConfigError
 from delaycomp.data.datasets import (
     FEATURE_NAMES,
+    SEND_TIME_COLUMNS,
+    CouplingDataset,
     DatasetSpec,
     SourceSpec,
     build_dataset,
+    content_sha256,
     fit_normalisation,
     make_windows,
     read_dataset,
@@ -206,3 +209,60 @@ def test_dataset_command_simulates_runs_under_delay(tmp_path):
     assert not np.allclose(commands[0], commands[2])
     assert not np.allclose(commands[1], commands[2])
     assert [s["case"] for s in data.manifest["sources"][:3]] == ["delayed", "predicted", "ideal"]
+
+
+def test_send_times_are_those_of_the_newest_sample(dataset):
+    # Constant 1.25 s: the sample sent at tick j arrives at j + 12.5 ticks, so the newest at
+    # tick k was sent at k - 13 and the one before it at k - 14.
+    rows = dataset.rows("x_mv", "train")
+    np.testing.assert_allclose(rows["t_s"] - rows["t_sent_s"], DELAY_TICKS * 0.1, atol=1e-9)
+    np.testing.assert_allclose(rows["t_sent_s"] - rows["t_sent_prev_s"], 0.1, atol=1e-9)
+
+
+def test_delayed_windows_end_at_the_send_time(dataset):
+    window = 10
+    w = dataset.windows("f_ev", "train", window, 0)
+    d = dataset.delayed_windows("f_ev", "train", window, 0)
+    assert len(d) == len(w)
+    # Invalid exactly where the delayed window would start before its run: the first 13
+    # windows of each of the two training runs.
+    first = np.r_[True, np.diff(w.source) != 0]
+    starts = np.flatnonzero(first)
+    expected = np.ones(len(w), dtype=bool)
+    for s in starts:
+        expected[s:s + DELAY_TICKS] = False
+    np.testing.assert_array_equal(d.valid, expected)
+    assert np.all(d.interval_ticks[d.valid] == 1)
+    # A valid delayed window is the window of 13 ticks earlier.
+    i = np.flatnonzero(d.valid)
+    np.testing.assert_array_equal(d.features[i], w.features[i - DELAY_TICKS])
+
+
+def test_data_set_without_send_times_reads_but_has_no_delayed_windows(tmp_path, dataset):
+    old_tables = {v: {c: t[c] for c in t if c not in SEND_TIME_COLUMNS}
+                  for v, t in dataset.tables.items()}
+    manifest = dict(dataset.manifest, sha256={v: content_sha256(t)
+                                              for v, t in old_tables.items()})
+    write_dataset(tmp_path, CouplingDataset(manifest, old_tables))
+    old = read_dataset(tmp_path)
+    assert len(old.windows("x_mv", "train", 10, 0)) == len(dataset.windows("x_mv", "train", 10, 0))
+    with pytest.raises(ConfigError, match="no send times"):
+        old.delayed_windows("x_mv", "train", 10, 0)
+
+
+def test_delayed_windows_follow_a_varying_delay_with_loss():
+    spec = small_spec()
+    data = build_dataset(spec, synthetic_logs(spec), "1.0+-0.25,loss=0.3", seed=1)
+    window = 10
+    rows = data.rows("x_mw", "train")
+    w = data.windows("x_mw", "train", window, 0)
+    d = data.delayed_windows("x_mw", "train", window, 0)
+    assert d.valid.mean() > 0.8 and set(np.unique(d.interval_ticks[d.valid])) > {1}
+    feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
+    for i in np.flatnonzero(d.valid)[::7]:
+        target = np.flatnonzero((rows["t_s"] == w.t_s[i]) & (rows["source"] == w.source[i]))[0]
+        sent = np.flatnonzero((np.abs(rows["t_s"] - rows["t_sent_s"][target]) < 1e-9)
+                              & (rows["source"] == w.source[i]))[0]
+        np.testing.assert_array_equal(d.features[i], feats[sent - window + 1:sent + 1])
+        gap = rows["t_sent_s"][target] - rows["t_sent_prev_s"][target]
+        assert d.interval_ticks[i] == round(gap / 0.1)

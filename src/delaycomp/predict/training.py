@@ -18,16 +18,25 @@ One network per coupling variable, trained on the windows of a
   run-time predictor must then return the previous tick's prediction and ignore the newest
   arrival, and ``F`` at the target's tick depends on a sample the network has not seen, so the
   physics term cannot be satisfied from the inputs.
+- ``physics`` (default ``"conv"``): which ``x_p(t-T)``, ``dx_p/dt(t-T)`` enter ``F``: the
+  conventional predictor's (input features) or, ``"own"``, the network's own prediction for
+  the delayed instant, from a second pass on the window ending at ``t - T`` (the data set's
+  send times; :mod:`delaycomp.predict.physics`). Recorded in the checkpoint's ``training``.
 - ``lambda`` default 0.01. The physics term pulls the predicted rate towards eq 11's rate, the
   thing the network should improve on, so it is a regulariser, not a target.
 - Both measured on simulator data (default :class:`~delaycomp.data.datasets.DatasetSpec`,
   constant 1.25 s, networks m = 32, k = 1, l = 32, up to 60 epochs; mean ``Delta_n`` over the
   four variables and the three test sets' windows, two seeds; conventional predictor 99.9 %):
-  ``horizon`` 0 / 1 at ``lambda = 0.01``: 63.9 / 72.1 %; ``lambda`` 0 / 0.01 / 0.1 at
-  ``horizon = 0``: 65.5 / 63.9 / 74.4 %. An earlier simulator version (conventional 152 %,
-  three seeds) ranked them the same: ``horizon`` 82.6 / 101.7 %; ``lambda`` 0 / 0.01 / 0.03 /
-  0.1 / 0.3 / 1: 91.2 / 82.6 / 88.3 / 116.5 / 129.2 / 135.3 %. A small weight smooths and
-  helps; from 0.1 on the network inherits eq 11's ringing. Revisit when the simulator changes.
+  ``horizon`` 0 / 1 at ``lambda = 0.01``: 63.9 / 72.1 %. For ``lambda`` this is superseded
+  by ``delaycomp evaluate lambda-sweep`` (:mod:`delaycomp.evaluate.lambda_sweep`; open-loop
+  Table III protocol, quick profile, training seeds 0-3, mean +- 95 % t interval):
+  ``lambda`` 0 / 0.01 / 0.1: 61.7 +- 1.5 / 63.0 +- 2.3 / 71.8 +- 3.8 % with the ``"conv"``
+  form, 61.7 +- 0.9 (0.01) and 65.8 +- 2.0 % (0.1) with ``"own"``; paired by seed against
+  ``lambda = 0``, +1.3 +- 1.7 points at 0.01 (conv; own 0.0 +- 0.6). So ``lambda = 0.01``
+  (kept as the paper's PiLSTM) no longer helps on this simulator, and from 0.1 on the network
+  inherits eq 11's ringing (conv form: +10.0 +- 4.3 points, own +4.1 +- 2.1). An earlier
+  simulator version (conventional 152 %, three seeds) had ``lambda`` 0 / 0.01 / 0.03 / 0.1 /
+  0.3 / 1: 91.2 / 82.6 / 88.3 / 116.5 / 129.2 / 135.3 %. Revisit when the simulator changes.
 - Adam with the Table I initial learning rate (constant), gradient-norm clipping at the Table I
   threshold, full backpropagation through time over each 50-step window, mini-batches of
   windows in a seeded random order. Batch 64 (31 steps per epoch on the protocol's 1950
@@ -86,6 +95,8 @@ __all__ = [
     "CheckpointError",
     "TrainResult",
     "train",
+    "train_models",
+    "torch_state",
     "save_checkpoint",
     "load_checkpoint",
     "write_history",
@@ -123,6 +134,7 @@ class TrainingSettings(StrictModel):
     batch_size: int = Field(ge=1)
     patience: int = Field(ge=1)
     lam: float = Field(alias="lambda", ge=0.0, le=1e6)
+    physics: Literal["conv", "own"] = "conv"
     threads: int = Field(ge=1)
     seed: int = 0
 
@@ -298,8 +310,13 @@ class TrainResult:
 
 
 @contextlib.contextmanager
-def _torch_state(threads: int) -> Iterator[None]:
-    """Fixed thread count and deterministic algorithms, restored on exit."""
+def torch_state(threads: int) -> Iterator[None]:
+    """Fixed thread count and deterministic algorithms, restored on exit.
+
+    Switching deterministic algorithms on and off costs about 0.4 s each way; a caller that
+    trains many networks holds this once around them all (the inner ones then change
+    nothing).
+    """
     previous_threads = torch.get_num_threads()
     previous_det = torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(threads)
@@ -311,35 +328,62 @@ def _torch_state(threads: int) -> Iterator[None]:
         torch.use_deterministic_algorithms(previous_det)
 
 
-class _Tensors:
-    """Normalised windows, targets and physical target-tick features of one segment."""
+@dataclass(frozen=True)
+class _Batch:
+    """Normalised windows ``x``, targets ``y``, physical target-tick features ``f``; for the
+    ``"own"`` form also the normalised delayed windows ``x_delayed``, their interval in ticks
+    and the mask of windows whose delayed window exists (else all three are None)."""
 
-    def __init__(self, dataset: CouplingDataset, variable: str, segment: str,
-                 profile: TrainingProfile, norm: Normalisation) -> None:
-        w = dataset.windows(variable, segment, profile.window, profile.horizon)
-        if len(w) == 0:
-            raise ConfigError(
-                f"{variable}: segment {segment!r} has no windows of {profile.window} steps "
-                f"with horizon {profile.horizon}"
-            )
-        self.x = torch.from_numpy(norm.features(w.features)).float()
-        self.y = torch.from_numpy(norm.target(w.target)).float()
-        self.f = torch.from_numpy(w.target_features).float()
+    x: torch.Tensor
+    y: torch.Tensor
+    f: torch.Tensor
+    x_delayed: torch.Tensor | None = None
+    interval_ticks: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.y)
 
+    def __getitem__(self, idx: torch.Tensor) -> _Batch:
+        return _Batch(*(None if v is None else v[idx] for v in vars(self).values()))
 
-def _losses(model: RecurrentPredictorNet, x: torch.Tensor, y: torch.Tensor, f: torch.Tensor,
-            norm: Normalisation, alpha: float, beta: float, lam: float
+
+def _tensors(dataset: CouplingDataset, variable: str, segment: str, profile: TrainingProfile,
+             norm: Normalisation) -> _Batch:
+    """All windows of one segment as a :class:`_Batch`."""
+    w = dataset.windows(variable, segment, profile.window, profile.horizon)
+    if len(w) == 0:
+        raise ConfigError(f"{variable}: segment {segment!r} has no windows of {profile.window} "
+                          f"steps with horizon {profile.horizon}")
+    own = {}
+    if profile.physics == "own":
+        d = dataset.delayed_windows(variable, segment, profile.window, profile.horizon)
+        own = {"x_delayed": torch.from_numpy(norm.features(d.features)).float(),
+               "interval_ticks": torch.from_numpy(d.interval_ticks), "valid":
+               torch.from_numpy(d.valid)}
+    return _Batch(torch.from_numpy(norm.features(w.features)).float(),
+                  torch.from_numpy(norm.target(w.target)).float(),
+                  torch.from_numpy(w.target_features).float(), **own)
+
+
+def _losses(model: RecurrentPredictorNet, batch: _Batch, loss: _Loss
             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(total, data_mae, physics_mse, prediction)`` of a batch (normalised units)."""
-    out = model(x)
+    norm = loss.norm
+    out = model(batch.x)
     now, prev = out[:, -1], out[:, -2]
-    scale = norm.target_std
-    residual = physics_residual(now * scale + norm.target_mean, prev * scale + norm.target_mean,
-                                DT_S, f, alpha, beta) / norm.feature_std[_RATE]
-    total, data, phys = pilstm_loss(now, y, residual, lam)
+    own = {}
+    if batch.x_delayed is not None:  # "own" form: the network's prediction at t - T
+        out_delayed = norm.target_inverse(model(batch.x_delayed))
+        last = out_delayed.shape[1] - 1
+        before = out_delayed.gather(1, (last - batch.interval_ticks)[:, None])[:, 0]
+        own = {"xp_delayed": out_delayed[:, -1],
+               "dxp_delayed": (out_delayed[:, -1] - before) / (batch.interval_ticks * DT_S)}
+    residual = physics_residual(norm.target_inverse(now), norm.target_inverse(prev), DT_S,
+                                batch.f, loss.alpha, loss.beta, **own) / norm.feature_std[_RATE]
+    if batch.valid is not None:
+        residual = residual[batch.valid] if bool(batch.valid.any()) else residual[:1] * 0.0
+    total, data, phys = pilstm_loss(now, batch.y, residual, loss.lam)
     return total, data, phys, now
 
 
@@ -382,11 +426,11 @@ def train(
     norm = fit_normalisation(dataset, variable)
     gains = dataset.manifest["predictor"]["gains"][variable]
     alpha, beta = float(gains["alpha"]), float(gains["beta"])
-    train_set, val_set = (_Tensors(dataset, variable, segment, profile, norm)
+    train_set, val_set = (_tensors(dataset, variable, segment, profile, norm)
                           for segment in ("train", "val"))
     arch = Architecture(dense_units=hyper.dense_units, depth=hyper.depth, units=hyper.units,
                         cell=cell, activation=profile.activation)
-    with _torch_state(profile.threads):
+    with torch_state(profile.threads):
         torch.manual_seed(profile.seed)
         model = RecurrentPredictorNet.from_architecture(arch)
         fit = _fit(model, train_set, val_set, _Loss(norm, alpha, beta, profile.lam), profile,
@@ -401,6 +445,33 @@ def train(
         epochs_run=len(fit.history["epoch"]), best_val_loss=fit.best_val, versions=versions(),
     )
     return TrainResult(model, meta, fit.history)
+
+
+def train_models(dataset: CouplingDataset, profile: TrainingProfile, out: str | Path, *,
+                 cell: Literal["lstm", "gru", "lstm_gru"] = "lstm",
+                 variables: tuple[str, ...] = COUPLING_VARIABLES, progress: bool = True,
+                 report: Callable[[str], None] | None = print) -> dict[str, CheckpointMeta]:
+    """Train and save one network per variable (``delaycomp train`` / ``train-all``).
+
+    Writes ``out/<variable>.safetensors|.json`` (:func:`save_checkpoint`) and the per-epoch log
+    ``out/<variable>_history.csv|.parquet``; ``report`` gets one line per variable.
+
+    Returns
+    -------
+    dict
+        The metadata of each saved checkpoint, by variable.
+    """
+    out, metas = Path(out), {}
+    for variable in variables:
+        result = train(dataset, variable, profile, cell=cell, progress=progress)
+        save_checkpoint(out / variable, result.model, result.meta)
+        write_history(out / f"{variable}_history", result.history)
+        meta = metas[variable] = result.meta
+        if report is not None:
+            report(f"{variable}: best validation RMSE {meta.best_val_loss:.4f} (target stds) at "
+                   f"epoch {meta.best_epoch}/{meta.epochs_run}; wrote {out / variable}"
+                   ".safetensors")
+    return metas
 
 
 @dataclass(frozen=True)
@@ -421,7 +492,7 @@ class _Fit:
     history: dict[str, list[float]]
 
 
-def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, loss: _Loss,
+def _fit(model: RecurrentPredictorNet, train_set: _Batch, val_set: _Batch, loss: _Loss,
          profile: TrainingProfile, hyper: VariableHyperparameters, desc: str, progress: bool,
          on_epoch: Callable[[int, float], None] | None) -> _Fit:
     """Adam epochs with early stopping on the validation RMSE; keeps the best state (refuses a
@@ -435,7 +506,7 @@ def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, l
         start = time.perf_counter()
         means = _train_epoch(model, optimiser, train_set, order, loss, profile.batch_size,
                              hyper.clip_threshold)
-        val_rmse, val_phys = _validate(model, val_set, loss.norm, loss.alpha, loss.beta)
+        val_rmse, val_phys = _validate(model, val_set, loss)
         row = [epoch, *means, val_rmse, val_phys, time.perf_counter() - start]
         for name, value in zip(HISTORY_COLUMNS, row, strict=True):
             fit.history[name].append(float(value))
@@ -456,15 +527,14 @@ def _fit(model: RecurrentPredictorNet, train_set: _Tensors, val_set: _Tensors, l
 
 
 def _train_epoch(model: RecurrentPredictorNet, optimiser: torch.optim.Optimizer,
-                 data: _Tensors, order: torch.Generator, loss: _Loss, batch_size: int,
+                 data: _Batch, order: torch.Generator, loss: _Loss, batch_size: int,
                  clip_threshold: float) -> list[float]:
     """One pass over shuffled batches; the mean total, data and physics losses."""
     model.train()
     sums = torch.zeros(3)
     batches = torch.randperm(len(data), generator=order).split(batch_size)
     for idx in batches:
-        total, part_data, phys, _ = _losses(model, data.x[idx], data.y[idx], data.f[idx],
-                                            loss.norm, loss.alpha, loss.beta, loss.lam)
+        total, part_data, phys, _ = _losses(model, data[idx], loss)
         optimiser.zero_grad(set_to_none=True)
         total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), clip_threshold)
@@ -473,15 +543,13 @@ def _train_epoch(model: RecurrentPredictorNet, optimiser: torch.optim.Optimizer,
     return (sums / len(batches)).tolist()
 
 
-def _validate(model: RecurrentPredictorNet, data: _Tensors, norm: Normalisation, alpha: float,
-              beta: float) -> tuple[float, float]:
+def _validate(model: RecurrentPredictorNet, data: _Batch, loss: _Loss) -> tuple[float, float]:
     """Validation RMSE and physics MSE (normalised units) over all windows."""
     model.eval()
     sq_err, sq_res = 0.0, 0.0
     with torch.no_grad():
         for idx in torch.arange(len(data)).split(1024):
-            _, _, phys, pred = _losses(model, data.x[idx], data.y[idx], data.f[idx], norm,
-                                       alpha, beta, 0.0)
+            _, _, phys, pred = _losses(model, data[idx], loss)
             sq_err += float(((pred - data.y[idx]) ** 2).sum())
             sq_res += float(phys) * len(idx)
     return math.sqrt(sq_err / len(data)), sq_res / len(data)

@@ -18,7 +18,7 @@ LAYERS = (
     ("delaycomp", "signals", "config", "provenance", "cache"),
     ("sim",),
     ("predict.base", "predict.baselines", "predict.conventional", "predict.guards",
-     "predict.networks", "predict.physics"),
+     "predict.networks", "predict.physics", "predict.wrappers"),
     ("data",),
     ("predict",),
     ("evaluate",),

@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from delaycomp.predict.base import available_predictors, make_predictor, registering
+from delaycomp.predict.wrappers import Wrapper
 from delaycomp.signals import Sample
 
 __all__ = [
@@ -134,7 +135,7 @@ class PredictorBatch:
                                                                  strict=True)])
 
 
-class StaleGuardBatch:
+class StaleGuardBatch(Wrapper):
     """:class:`~delaycomp.predict.guards.StaleGuard`'s rule for each episode of a batch.
 
     While an episode's newest sample is older than ``max_age_s`` its estimate is the sample's
@@ -156,11 +157,6 @@ class StaleGuardBatch:
             raise ValueError(f"max_age_s must be a finite time > 0 s, got {max_age_s}")
         self.inner, self.n, self.max_age_s = inner, inner.n, float(max_age_s)
         self._stale = np.zeros(self.n, dtype=bool)
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "inner":  # not set yet (e.g. while unpickling)
-            raise AttributeError(name)
-        return getattr(self.inner, name)
 
     def reset(self, index: int | None = None) -> None:
         self.inner.reset(index)

@@ -39,14 +39,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from pydantic import Field
 
-from delaycomp.config import StrictModel, load_toml, packaged_config
+from delaycomp.config import StrictModel
 from delaycomp.predict.batch import PredictorBatch, check_step_inputs, episode_indices
+from delaycomp.predict.wrappers import Wrapper, packaged_section
 from delaycomp.signals import Sample
 
 __all__ = ["CombinationParams", "combination_defaults", "CombinationBatch",
@@ -78,15 +78,9 @@ class CombinationParams(StrictModel):
     history_s: float = Field(default=4.0, gt=0.0, le=60.0)
 
 
-class _CombinationFile(StrictModel):
-    model_config = {"extra": "ignore"}  # the other sections belong to their predictors
-    combination: CombinationParams = CombinationParams()
-
-
-@lru_cache(maxsize=1)
 def combination_defaults() -> CombinationParams:
     """The ``[combination]`` settings of the packaged ``predictors.toml``."""
-    return load_toml(packaged_config("predictors.toml"), _CombinationFile).combination
+    return packaged_section("combination", CombinationParams)
 
 
 def combination_weight(s_pp: np.ndarray, s_hh: np.ndarray, s_ph: np.ndarray,
@@ -119,7 +113,7 @@ def combination_weight(s_pp: np.ndarray, s_hh: np.ndarray, s_ph: np.ndarray,
                     / np.maximum(total, 1e-300), params.prior_weight)
 
 
-class CombinationBatch:
+class CombinationBatch(Wrapper):
     """A batch predictor combined with the delayed value, for ``n`` episodes (module docstring).
 
     Parameters
@@ -148,11 +142,6 @@ class CombinationBatch:
         self._prior_mass = np.full(self.n, self.params.prior_samples)
         self._last_send = np.full(self.n, -np.inf)
         self.weight = np.full(self.n, self.params.prior_weight)
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "inner":  # not set yet (e.g. while unpickling)
-            raise AttributeError(name)
-        return getattr(self.inner, name)
 
     def reset(self, index: int | None = None) -> None:
         self.inner.reset(index)
@@ -205,17 +194,12 @@ class CombinationBatch:
         self._head = (self._head + 1) % self._slots
 
 
-class CombinedPredictor:
+class CombinedPredictor(Wrapper):
     """One episode's combination: a :class:`CombinationBatch` of one around a predictor."""
 
     def __init__(self, inner: Any, params: CombinationParams | None = None) -> None:
         self._batch = CombinationBatch(PredictorBatch([inner]), params)
         self.inner = inner
-
-    def __getattr__(self, name: str) -> Any:
-        if name in ("inner", "_batch"):
-            raise AttributeError(name)
-        return getattr(self.inner, name)
 
     @property
     def weight(self) -> float:

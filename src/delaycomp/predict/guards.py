@@ -15,12 +15,12 @@ Table IV): within it a predictor runs as before, bit for bit.
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Any
 
 from pydantic import Field
 
-from delaycomp.config import StrictModel, load_toml, packaged_config
+from delaycomp.config import StrictModel
+from delaycomp.predict.wrappers import Wrapper, packaged_section
 from delaycomp.signals import Sample
 
 __all__ = ["GuardParams", "guard_defaults", "StaleGuard"]
@@ -39,18 +39,12 @@ class GuardParams(StrictModel):
     max_age_s: float = Field(default=3.0, gt=0.0, allow_inf_nan=False)
 
 
-class _GuardFile(StrictModel):
-    model_config = {"extra": "ignore"}  # the other sections belong to their predictors
-    guard: GuardParams = GuardParams()
-
-
-@lru_cache(maxsize=1)
 def guard_defaults() -> GuardParams:
     """The guard settings of the packaged ``predictors.toml``."""
-    return load_toml(packaged_config("predictors.toml"), _GuardFile).guard
+    return packaged_section("guard", GuardParams)
 
 
-class StaleGuard:
+class StaleGuard(Wrapper):
     """A predictor that holds the sample's value once the sample is older than ``max_age_s``.
 
     Parameters
@@ -74,12 +68,6 @@ class StaleGuard:
         self.max_age_s = float(max_age_s)
         self.n_held = 0
         self._stale = False
-
-    def __getattr__(self, name: str) -> Any:
-        # Only called for names the guard itself lacks.
-        if name == "inner":  # not set yet (e.g. while unpickling)
-            raise AttributeError(name)
-        return getattr(self.inner, name)
 
     def reset(self) -> None:
         self.inner.reset()

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import typing
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,9 +294,7 @@ def run_generalisation(spec: GeneralisationSpec, cases: Sequence[Case], out_dir:
     results = run_grid([runs[k] for k in keys], jobs=jobs, scheduler=scheduler,
                        desc="generalisation")
     summaries = {k: s for k, (s, _) in zip(keys, results, strict=True)}
-    counts = {"ideal": 1, "delayed": 1}
-    for case in cases:
-        counts[case.label] = counts.get(case.label, 0) + 1
+    counts = {"ideal": 1, "delayed": 1, **Counter(case.label for case in cases)}
     values = {label: np.array([[[run_metric(summaries[(label, r, c.track, c.operator,
                                                     None if label == "ideal" else c.delay,
                                                     seed)], m, spec.max_time_s)

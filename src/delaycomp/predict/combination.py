@@ -133,7 +133,8 @@ class CombinationBatch(Wrapper):
         self.inner, self.n = inner, inner.n
         self.params = params or combination_defaults()
         self._slots = int(math.ceil(self.params.history_s / _DT_S)) + 2
-        self._time = np.full((self.n, self._slots), np.nan)  # ring of (tick, estimate, hold)
+        # Ring of (tick, estimate, hold); an empty slot's time is inf, so it never matches.
+        self._time = np.full((self.n, self._slots), np.inf)
         self._estimate = np.zeros((self.n, self._slots))
         self._hold = np.zeros((self.n, self._slots))
         self._head = np.zeros(self.n, dtype=int)
@@ -146,7 +147,7 @@ class CombinationBatch(Wrapper):
     def reset(self, index: int | None = None) -> None:
         self.inner.reset(index)
         for i in episode_indices(self.n, index):
-            self._time[i] = np.nan
+            self._time[i] = np.inf
             self._head[i] = 0
             self._moments[i] = 0.0
             self._count[i] = 0.0
@@ -170,9 +171,8 @@ class CombinationBatch(Wrapper):
         """Update episode ``i``'s error moments with a newly arrived ``sample``."""
         gap = sample.send_time_s - self._last_send[i]
         self._last_send[i] = sample.send_time_s
-        j = int(np.nanargmin(np.abs(self._time[i] - sample.send_time_s))) \
-            if np.any(np.isfinite(self._time[i])) else -1
-        if j < 0 or abs(self._time[i, j] - sample.send_time_s) > 0.5 * _DT_S:
+        j = int(np.argmin(np.abs(self._time[i] - sample.send_time_s)))
+        if abs(self._time[i, j] - sample.send_time_s) > 0.5 * _DT_S:
             return  # no estimate was made for that instant (start of the run)
         e_p = self._estimate[i, j] - sample.value
         e_h = self._hold[i, j] - sample.value

@@ -198,6 +198,9 @@ def test_study_killed_midway_resumes_to_the_same_count_and_best(tmp_path):
     assert main(args) == 0  # resume: waits for the killed trial to go stale, reruns it
     resumed, reference = _finished(killed), _finished(ref)
     assert len(resumed) == len(reference) == 5
+    # the same points in the same order: the resumed worker waited for the killed trial to be
+    # failed and queued again instead of sampling past it with its result missing
+    assert [t.params for t in resumed] == [t.params for t in reference]
     assert min(t.value for t in resumed) <= min(t.value for t in reference) + 1e-12
 
 

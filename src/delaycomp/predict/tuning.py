@@ -22,6 +22,9 @@ that opens it:
   worker killed between asking for a trial and its first heartbeat (the sampler's fit runs in
   between) leaves a running trial that optuna never calls stale; one with no heartbeat after
   the same grace period is failed and retried the same way (:func:`_fail_orphaned_trials`). A
+  worker that starts while trials are running waits until each of them has either beaten (its
+  worker is alive) or been failed and queued again, so a resumed study does not sample past a
+  dead worker's trial with that trial's result missing (:func:`_unsettled`). A
   trial stopped by Ctrl-C is marked failed and does not count; the rest of the study is kept.
 - Sampler: optuna's Gaussian-process sampler (``"gp"``, default) or TPE (``"tpe"``), each trial
   with a fresh sampler seeded from ``(seed, position of the trial in the budget)``, so workers
@@ -340,9 +343,13 @@ def _run_worker(study: optuna.Study, objective, n_trials: int, heartbeat_s: int,
     """Take one trial at a time until the study holds ``n_trials`` finished trials.
 
     A worker that finds the rest of the budget taken by other workers' running trials waits:
-    one of them may fail and need a rerun.
+    one of them may fail and need a rerun. So does one that starts while trials run, until each
+    has beaten or been failed (:func:`_unsettled`).
     """
     bar = tqdm(total=n_trials, desc=desc, unit="trial", disable=not progress)
+    running_then = _running_ids(study)  # trials running before this worker started
+    beats = _heartbeats(study, running_then)
+    inherited = {i: beats.get(i) for i in running_then}
     try:
         while True:
             optuna.storages.fail_stale_trials(study)
@@ -351,14 +358,50 @@ def _run_worker(study: optuna.Study, objective, n_trials: int, heartbeat_s: int,
             bar.update(min(done, n_trials) - bar.n)
             if done >= n_trials:
                 return
+            inherited = _unsettled(study, inherited)
             waiting = len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
             running = len(study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
-            if done + running >= n_trials and not waiting:
+            if inherited or (done + running >= n_trials and not waiting):
                 time.sleep(min(heartbeat_s, 2))
                 continue
             study.optimize(objective, n_trials=1, catch=(_Surplus,))
     finally:
         bar.close()
+
+
+def _rdb_backend(study: optuna.Study):
+    """The study's storage under optuna's cache wrapper (its heartbeat table is the backend's)."""
+    return getattr(study._storage, "_backend", study._storage)
+
+
+def _running_ids(study: optuna.Study) -> list[int]:
+    return [t._trial_id for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))]
+
+
+def _heartbeats(study: optuna.Study, trial_ids: list[int]) -> dict[int, datetime]:
+    """Last heartbeat of each trial in ``trial_ids`` that has sent one (RDB storages only)."""
+    backend = _rdb_backend(study)
+    if not trial_ids or not isinstance(backend, optuna.storages.RDBStorage):
+        return {}
+    from optuna.storages._rdb import models  # optuna keeps its heartbeat table private
+
+    table = models.TrialHeartbeatModel
+    with backend.scoped_session() as session:
+        return dict(session.query(table.trial_id, table.heartbeat)
+                    .filter(table.trial_id.in_(trial_ids)))
+
+
+def _unsettled(study: optuna.Study,
+               inherited: dict[int, datetime | None]) -> dict[int, datetime | None]:
+    """Of the trials that ran when this worker started, those still running with no new beat.
+
+    ``inherited`` maps each to its heartbeat then (None: none yet). A trial whose heartbeat
+    has moved on since has a live worker; one failed as stale or orphaned has left the running
+    state. The rest may belong to a dead worker whose trial will be rerun: wait for them.
+    """
+    running = set(_running_ids(study)) & set(inherited)
+    now = _heartbeats(study, list(running))
+    return {i: inherited[i] for i in running if now.get(i) == inherited.get(i)}
 
 
 def _fail_orphaned_trials(study: optuna.Study, grace_s: float) -> list[int]:
@@ -368,22 +411,16 @@ def _fail_orphaned_trials(study: optuna.Study, grace_s: float) -> list[int]:
     heartbeat; a trial whose worker died before the first beat would stay running for ever and
     hold a slot of the budget. Returns the numbers of the trials failed.
     """
-    storage = study._storage  # optuna wraps an RDB storage in a cache; the table is the backend's
-    backend = getattr(storage, "_backend", storage)
-    if not isinstance(backend, optuna.storages.RDBStorage):
+    storage = study._storage
+    if not isinstance(_rdb_backend(study), optuna.storages.RDBStorage):
         return []
-    from optuna.storages._rdb import models  # optuna keeps its heartbeat table private
-
     oldest = datetime.now() - timedelta(seconds=grace_s)  # FrozenTrial times are local, naive
-    running = [t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    running = [t._trial_id for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
                if t.datetime_start is not None and t.datetime_start < oldest]
     if not running:
         return []
-    with backend.scoped_session() as session:
-        beating = {row[0] for row in session.query(models.TrialHeartbeatModel.trial_id)
-                   .filter(models.TrialHeartbeatModel.trial_id.in_(
-                       [t._trial_id for t in running]))}
-    orphans = [t._trial_id for t in running if t._trial_id not in beating]
+    beating = _heartbeats(study, running)
+    orphans = [trial_id for trial_id in running if trial_id not in beating]
     failed = []
     retry = storage.get_heartbeat_stale_trial_callback()
     for trial_id in orphans:

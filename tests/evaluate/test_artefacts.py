@@ -28,11 +28,15 @@ def test_tables_and_figures_round_trip(tmp_path):
     png = tmp_path / "panels.png"
     png.write_bytes(b"png")
     rows = [{"operator": "1", "case": "ideal", "Omega_x_mv": 0.25, "finished": 2}]
+    intervals = [{"case": "predicted-conv", "operator": "mean", "metric": "Omega_x_mv",
+                  "recovered_share": 0.5, "ci_low": 0.25, "ci_high": 0.75,
+                  "predicted_runs": None}]
     closed = ClosedLoopResult(rows, [{"operator": "1", "share": 0.5}],
-                              [FigureFile(png, {"kind": "panels", "operator": "1", "seed": 0})])
+                              [FigureFile(png, {"kind": "panels", "operator": "1", "seed": 0})],
+                              intervals)
     closed.save(tmp_path)
     back = ClosedLoopResult.load(tmp_path)
-    assert back.rows == rows and back.figures == closed.figures
+    assert back.rows == rows and back.figures == closed.figures and back.intervals == intervals
     assert (tmp_path / "table.csv").read_text().startswith("operator,case,Omega_x_mv")
 
     table = OpenLoopTable((OpenLoopRow(1, "x_mv", "conv", 80.0, 0.01, 0.02),))

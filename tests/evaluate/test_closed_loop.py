@@ -9,8 +9,11 @@ from delaycomp.evaluate.closed_loop import (
     Case,
     closed_loop_configs,
     closed_loop_table,
+    interval_cells,
     recovered_share,
+    recovery_intervals,
     recovery_table,
+    replica_numbers,
     sweep_summary,
 )
 from delaycomp.sim.channel import parse_delay
@@ -93,3 +96,59 @@ def test_sweep_summary_times_finished_runs_only():
     assert [r["delay_s"] for r in out] == [0.0, 1.0]
     assert (out[1]["runs"], out[1]["finished"], out[1]["completion_time_s"]) == (2, 1, 2.0)
     assert out[1]["Omega_x_mv"] == 3.0 and out[0]["Gamma_rms_f_ew"] == 1.0
+
+
+def _replica_runs(levels: dict[str, list[list[float]]]):
+    """Runs of operator 1 and their summaries: ``levels[label]`` per replica per seed (every
+    metric at that level; a NaN level is a run that did not finish, metrics at 1)."""
+    cases = [Case("ideal"), Case("delayed")]
+    cases += [Case("predicted", "conv", {"models": f"m{r}"})
+              for r in range(len(levels["predicted-conv"]))]
+    runs, summaries = [], []
+    for case, r in zip(cases, replica_numbers(cases), strict=True):
+        for seed, level in enumerate(levels[case.label][r]):
+            (run,) = closed_loop_configs(["1"], "A", [case], parse_delay("1.25"), [seed])
+            runs.append(run)
+            done = not math.isnan(level)
+            summaries.append(summary(done, level if done else math.nan, level if done else 1.0))
+    return runs, summaries
+
+
+def test_replica_numbers_count_cases_per_label():
+    cases = [Case("ideal"), Case("predicted", "conv", {"models": "a"}), Case("delayed"),
+             Case("predicted", "conv", {"models": "b"}), Case("predicted", "pilstm")]
+    assert replica_numbers(cases) == [0, 0, 0, 1, 0]
+
+
+def test_recovery_intervals_pool_replicas_and_resample_them():
+    """Ideal 1, delayed 3 (every seed); replica 0 at 2, replica 1 at 1: pooled 1.5, share
+    0.75. A resample draws the replicas (0, 0) -> 0.5, (1, 1) -> 1.0 or mixed -> 0.75, each
+    seed of a replica alike, so the 95 % interval is [0.5, 1.0]."""
+    runs, summaries = _replica_runs({"ideal": [[1.0, 1.0]], "delayed": [[3.0, 3.0]],
+                                     "predicted-conv": [[2.0, 2.0], [1.0, 1.0]]})
+    rows = recovery_intervals(runs, summaries, draws=400)
+    first = next(r for r in rows if r["metric"] == "Omega_x_mv" and r["operator"] == "1")
+    assert first["recovered_share"] == pytest.approx(0.75)
+    assert (first["ci_low"], first["ci_high"]) == (pytest.approx(0.5), pytest.approx(1.0))
+    assert first["predicted_runs"] == 4
+    table = closed_loop_table(runs, summaries)
+    by_case = {r["case"]: r for r in table}
+    assert by_case["predicted-conv"]["runs"] == 4  # Table IV pools the replicas
+    assert recovery_table(table)[0]["Omega_x_mv"] == pytest.approx(0.75)
+    mean = next(r for r in rows if r["metric"] == "Omega_x_mv" and r["operator"] == "mean")
+    assert mean["recovered_share"] == pytest.approx(0.75) and mean["predicted_runs"] is None
+    (cells_1, _) = interval_cells(rows)
+    assert cells_1["Omega_x_mv"] == "0.75 [0.50, 1.00]" and cells_1["runs"] == 4
+
+
+def test_recovery_intervals_leave_unfinished_times_out():
+    """A predicted run that did not finish has no completion time: the share is that of the
+    finished one (ideal 100, delayed 200, predicted 150 -> 0.5); the other metrics count both
+    runs (levels 150 and 1 -> 75.5: (200 - 75.5) / (200 - 100))."""
+    runs, summaries = _replica_runs({"ideal": [[100.0, 100.0]], "delayed": [[200.0, 200.0]],
+                                     "predicted-conv": [[150.0, math.nan]]})
+    rows = {r["metric"]: r for r in recovery_intervals(runs, summaries, draws=200)
+            if r["operator"] == "1"}
+    assert rows["completion_time_s"]["recovered_share"] == pytest.approx(0.5)
+    assert rows["Omega_x_mv"]["recovered_share"] == pytest.approx((200 - 75.5) / 100)
+    assert rows["completion_time_s"]["ci_low"] == pytest.approx(0.5)

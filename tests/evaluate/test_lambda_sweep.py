@@ -16,13 +16,10 @@ from delaycomp.data.datasets import DatasetSpec, SourceSpec, build_dataset, synt
 from delaycomp.evaluate import lambda_sweep
 from delaycomp.evaluate.lambda_sweep import (
     SweepCell,
-    cell_scores,
     run_sweep,
     summarise,
     sweep_cells,
-    t_interval,
 )
-from delaycomp.evaluate.open_loop import OpenLoopRow, OpenLoopTable
 from delaycomp.predict.training import TrainingProfile, VariableHyperparameters
 from delaycomp.signals import COUPLING_VARIABLES
 
@@ -52,13 +49,6 @@ def test_bad_sweep_input_is_one_clear_error(lams, forms, seeds, message):
         sweep_cells(lams, forms, seeds)
 
 
-def test_t_interval_by_hand():
-    # mean 2, sample std 1, n 3: half-width t_{0.975, 2} / sqrt(3).
-    mean, half = t_interval([1.0, 2.0, 3.0])
-    assert mean == 2.0 and half == pytest.approx(T_975_2 / math.sqrt(3))
-    assert math.isnan(t_interval([5.0])[1])
-
-
 def _record(lam, physics, seed, base):
     return {"lam": lam, "physics": physics, "seed": seed,
             **{c: base + i for i, c in enumerate((*COUPLING_VARIABLES, "mean"))}}
@@ -74,14 +64,6 @@ def test_summary_by_hand():
     assert own["x_mv_ci"] == pytest.approx(T_975_2 * math.sqrt(700.0) / math.sqrt(3))
     assert own["mean"] == pytest.approx(34.0)  # every column is offset by its position
     assert none["n"] == 1 and none["f_ew"] == 8.0 and math.isnan(none["f_ew_ci"])
-
-
-def test_cell_scores_by_hand():
-    rows = [OpenLoopRow(op, v, "pilstm", 10.0 * op + i, 0.0, 1.0)
-            for op in (1, 2) for i, v in enumerate(COUPLING_VARIABLES)]
-    scores = cell_scores(OpenLoopTable(tuple(rows)))
-    # x_mv: (10 + 20) / 2; f_ew: (13 + 23) / 2; overall: the mean of 10..13 and 20..23.
-    assert scores["x_mv"] == 15.0 and scores["f_ew"] == 18.0 and scores["mean"] == 16.5
 
 
 TINY = VariableHyperparameters(learning_rate=0.01, dense_units=4, depth=1, units=4,

@@ -9,7 +9,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from delaycomp.evaluate.open_loop import open_loop_study
+from delaycomp.evaluate.open_loop import (
+    OpenLoopRow,
+    OpenLoopTable,
+    open_loop_study,
+    pool_replicas,
+    replica_summary,
+)
 from delaycomp.evaluate.open_loop_figures import save_figures
 from delaycomp.predict.base import ZeroOrderHold
 from delaycomp.predict.baselines import FirstOrderExtrapolation
@@ -116,6 +122,39 @@ def test_study_scores_every_operator_variable_predictor(study):
     assert study.replays[2]["f_ew"]["conv"].features is not None
 
 
+def test_table_scores_by_hand():
+    rows = [OpenLoopRow(op, v, "pilstm", 10.0 * op + i, 0.0, 1.0)
+            for op in (1, 2) for i, v in enumerate(COUPLING_VARIABLES)]
+    scores = OpenLoopTable(tuple(rows)).scores("pilstm")
+    # x_mv: (10 + 20) / 2; f_ew: (13 + 23) / 2; overall: the mean of 10..13 and 20..23.
+    assert scores["x_mv"] == 15.0 and scores["f_ew"] == 18.0 and scores["mean"] == 16.5
+
+
+T_975_1 = 12.706204736174707  # Student t quantile 0.975 with 1 degree of freedom (tables)
+
+
+def test_replicas_pool_per_cell_and_interval_over_replicas():
+    """conv in replica 0 only; pilstm at 10/20 (op 1) and 30/50 (op 2) in replicas 0/1, on
+    both variables: pooled cells 15 and 40; replica means 20 and 35 -> 27.5, half-width
+    t_{0.975, 1} * std(20, 35) / sqrt(2) = 12.706 * 7.5."""
+    def table(levels, with_conv):
+        rows = [OpenLoopRow(op, v, "pilstm", levels[op - 1], 1.0, 2.0)
+                for op in (1, 2) for v in ("x_mv", "f_ev")]
+        rows += [OpenLoopRow(op, v, "conv", 90.0, 1.0, 2.0)
+                 for op in (1, 2) for v in ("x_mv", "f_ev")] if with_conv else []
+        return OpenLoopTable(tuple(rows))
+
+    tables = [table((10.0, 30.0), True), table((20.0, 50.0), False)]
+    pooled = pool_replicas(tables)
+    assert pooled.value(1, "f_ev", "pilstm") == 15.0 and pooled.value(2, "x_mv", "pilstm") == 40
+    assert pooled.value(2, "x_mv", "conv") == 90.0 and len(pooled.rows) == 8
+    rows = {r["predictor"]: r for r in replica_summary(tables)}
+    assert rows["pilstm"]["replicas"] == 2 and rows["pilstm"]["mean"] == 27.5
+    assert rows["pilstm"]["mean_ci"] == pytest.approx(T_975_1 * 7.5)
+    assert rows["pilstm"]["max_cell"] == 40.0
+    assert rows["conv"]["replicas"] == 1 and np.isnan(rows["conv"]["mean_ci"])
+
+
 def test_table_writers(study, tmp_path):
     table = study.table
     table.to_csv(tmp_path / "t.csv")
@@ -171,7 +210,7 @@ def test_cli_open_loop_writes_tables_figures_and_config(tmp_path, monkeypatch, c
     out = tmp_path / "ol"
     assert main(["evaluate", "open-loop", "--operators", "1,3", "--delay", "1.0+-0.25",
                  "--predictors", "conv,extrapolate", "--out", str(out)]) == 0
-    assert "conv         mean Delta_n" in capsys.readouterr().out
+    assert "conv           mean Delta_n" in capsys.readouterr().out
     with (out / "table.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2 * 4 * 2
     assert "| #3 |" in (out / "table.md").read_text()
@@ -180,6 +219,31 @@ def test_cli_open_loop_writes_tables_figures_and_config(tmp_path, monkeypatch, c
     assert config["options"]["operators"] == [1, 3]
     assert config["delay_spec"]["kind"] == "uniform" and "numpy" in config["versions"]
     assert [e["operator"] for e in config["episodes"]] == ["1", "3"]
+
+
+def test_cli_open_loop_runs_a_learned_predictor_once_per_models_folder(tmp_path, monkeypatch,
+                                                                         capsys):
+    """Two model folders (two "training seeds"): pilstm twice, conv once; table.csv pools."""
+    import delaycomp.evaluate.grid
+    from delaycomp.cli import main
+    from tests.predict.checkpoints import write_models
+
+    def fake_run_grid(configs, **kw):
+        return [({}, SimpleNamespace(log=synthetic_log(int(c.operator), n=200)))
+                for c in configs]
+
+    monkeypatch.setattr(delaycomp.evaluate.grid, "run_grid", fake_run_grid)
+    folders = [str(write_models(tmp_path / f"m{k}", seed=k)) for k in range(2)]
+    out = tmp_path / "ol"
+    assert main(["evaluate", "open-loop", "--operators", "1", "--predictors", "conv,pilstm",
+                 "--models", *folders, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "(95 % t, 2 replicas)" in printed and "conv           mean Delta_n" in printed
+    with (out / "replicas.csv").open() as fh:
+        replicas = {r["predictor"]: r for r in csv.DictReader(fh)}
+    assert replicas["pilstm"]["replicas"] == "2" and replicas["conv"]["replicas"] == "1"
+    with (out / "table.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 4 * 2  # pooled: one row per cell
 
 
 def test_cli_open_loop_rejects_unknown_predictor(tmp_path, capsys):

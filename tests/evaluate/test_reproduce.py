@@ -1,6 +1,7 @@
 """``reproduce``: the pipeline end to end on a micro profile, its cache, and what reruns."""
 
 import json
+import re
 
 import pytest
 
@@ -72,8 +73,10 @@ def test_report_has_every_table_and_figure(first_run):
     _, out = first_run
     md = (out / "report.md").read_text()
     for title in ("Table II", "Table III", "Table IV", "recovered by prediction", "Fig 14",
-                  "Held-out protocol", "harm cells", "conv-paper"):
+                  "Held-out protocol", "harm cells", "conv-paper", "95 % bootstrap intervals"):
         assert title in md
+    # the shares' means with intervals: one row per predicted case, "share [low, high]"
+    assert re.search(r"\| predicted-conv \| -?\d+\.\d\d \[-?\d+\.\d\d, -?\d+\.\d\d\]", md), md
     assert (out / "report.html").read_text().startswith("<!doctype html>")
     for name in ("table2.csv", "table3.csv", "closed_loop_table.csv", "recovered_share.csv",
                  "held_out.csv"):

@@ -34,9 +34,10 @@ def meta_for(variable: str, **changes) -> CheckpointMeta:
     return CheckpointMeta(**(base | changes))
 
 
-def write_models(folder: Path, variables=COUPLING_VARIABLES) -> Path:
-    """A models folder (as ``delaycomp train-all`` writes) with random-weight LSTMs."""
-    torch.manual_seed(0)
+def write_models(folder: Path, variables=COUPLING_VARIABLES, seed: int = 0) -> Path:
+    """A models folder (as ``delaycomp train-all`` writes) with random-weight LSTMs drawn
+    from ``seed`` (two seeds: two "training seeds" of one predictor)."""
+    torch.manual_seed(seed)
     for variable in variables:
         save_checkpoint(folder / variable, RecurrentPredictorNet.from_architecture(ARCH),
                         meta_for(variable))

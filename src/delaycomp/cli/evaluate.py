@@ -30,6 +30,23 @@ def _operators(text: str) -> list[int]:
             f"--operators expects operator numbers like 1,2,3, got {text!r}") from None
 
 
+def _add_models(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--models", type=Path, nargs="+", default=None, metavar="DIR",
+                        help="trained model folder(s) for learned predictors; with several "
+                        "(e.g. one per training seed) each learned predictor runs once per "
+                        "folder, pooled, and the intervals cover training too")
+
+
+def _predicted_cases(predictors: list[str], models: list[Path] | None) -> list:
+    """A predicted case per predictor, a learned one once per models folder (its replicas share
+    the label and are pooled)."""
+    from delaycomp.evaluate.closed_loop import Case
+
+    options = [predictor_options(predictors, m, "--predictors") for m in models or [None]]
+    return [Case("predicted", p, opts[p]) for p in predictors
+            for k, opts in enumerate(options) if k == 0 or opts[p]]
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     evaluate = sub.add_parser("evaluate", help="evaluation studies (open loop, ...)")
     studies = evaluate.add_subparsers(dest="study", required=True, metavar="STUDY")
@@ -43,8 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "followed by ',loss=P,duplicate=P,reorder_s=S'.")
     p.add_argument("--predictors", type=names, default=["conv", "extrapolate"],
                    help="registered predictor names (default conv,extrapolate)")
-    p.add_argument("--models", type=Path, default=None,
-                   help="trained model folder for learned predictors (pilstm, gru, lstm_gru)")
+    _add_models(p)
     p.add_argument("--delay", default="1.25", help="one-way delay of both links (default 1.25)")
     p.add_argument("--operators", type=_operators, default=[1, 2, 3, 4, 5],
                    help="operator numbers (default 1,2,3,4,5)")
@@ -69,8 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one-way delay of both links (paper Table IV: 1.0+-0.25)")
     c.add_argument("--predictors", type=names, default=["conv"],
                    help="predictors of the predicted case (each is a case of its own)")
-    c.add_argument("--models", type=Path, default=None,
-                   help="trained model folder for learned predictors")
+    _add_models(c)
     c.add_argument("--seeds", type=seeds, default=[0, 1, 2], help="0,1,2 or 0-4")
     c.add_argument("--jobs", type=jobs, default=None)
     c.add_argument("--out", type=Path, default=Path("runs/closed_loop"))
@@ -101,9 +116,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "generalisation.png.")
     g.add_argument("--predictors", type=names, default=["conv", "conv-paper"],
                    help="predictors to judge (each is a case of its own)")
-    g.add_argument("--models", type=Path, nargs="+", default=None, metavar="DIR",
-                   help="trained model folder(s) for learned predictors; several (e.g. one "
-                   "per training seed) are pooled, so the intervals cover training too")
+    _add_models(g)
     g.add_argument("--spec", default="generalisation",
                    help="protocol: packaged name or TOML file (default generalisation)")
     g.add_argument("--rtt-dir", type=Path, default=Path("../shared/data/rtt"),
@@ -220,9 +233,7 @@ def _closed_loop(args: argparse.Namespace) -> int:
     spec = parse_delay(args.delay)
     if spec.kind == "none":
         raise ConfigError("--delay: the closed-loop study compares against a delay; got 'none'")
-    options = predictor_options(args.predictors, args.models, "--predictors")
-    cases = [Case("ideal"), Case("delayed")] + [Case("predicted", p, options[p])
-                                                for p in args.predictors]
+    cases = [Case("ideal"), Case("delayed"), *_predicted_cases(args.predictors, args.models)]
     report = closed_loop_report(args.operators, args.track, cases, spec, args.seeds,
                                 jobs=args.jobs, out_dir=args.out, scheduler=args.scheduler)
     _write_json(args.out / "config.json", {
@@ -236,7 +247,6 @@ def _closed_loop(args: argparse.Namespace) -> int:
 
 
 def _generalisation(args: argparse.Namespace) -> int:
-    from delaycomp.evaluate.closed_loop import Case
     from delaycomp.evaluate.generalisation import load_generalisation_spec, run_generalisation
 
     out_dir(args.out)
@@ -244,11 +254,7 @@ def _generalisation(args: argparse.Namespace) -> int:
     if any("{rtt}" in d for d in spec.delays) and not args.rtt_dir.is_dir():
         raise ConfigError(f"--rtt-dir {args.rtt_dir}: no such folder; the protocol's trace "
                           "delays need the round-trip traces (e.g. ../shared/data/rtt)")
-    folders = args.models or [None]
-    options = [predictor_options(args.predictors, m, "--predictors") for m in folders]
-    # A learned predictor runs once per models folder (replicas, pooled); the others once.
-    cases = [Case("predicted", p, opts[p]) for p in args.predictors
-             for k, opts in enumerate(options) if k == 0 or opts[p]]
+    cases = _predicted_cases(args.predictors, args.models)
     result = run_generalisation(spec, cases, args.out, rtt_dir=args.rtt_dir, jobs=args.jobs,
                                 scheduler=args.scheduler)
     _write_json(args.out / "config.json", {
@@ -283,8 +289,15 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _open_loop(args: argparse.Namespace) -> int:
-    from delaycomp.evaluate.open_loop import ideal_runs, open_loop_study
+    from delaycomp.evaluate.closed_loop import replica_numbers
+    from delaycomp.evaluate.open_loop import (
+        ideal_runs,
+        open_loop_study,
+        pool_replicas,
+        replica_summary,
+    )
     from delaycomp.evaluate.open_loop_figures import save_figures
+    from delaycomp.evaluate.tables import markdown_table, write_csv
     from delaycomp.predict.base import make_predictor
     from delaycomp.sim.channel import load_rtt_trace, parse_delay
     from delaycomp.sim.episode import EpisodeConfig
@@ -294,27 +307,38 @@ def _open_loop(args: argparse.Namespace) -> int:
     spec = parse_delay(args.delay)
     if spec.trace_path is not None:
         load_rtt_trace(spec.trace_path)
-    options = predictor_options(args.predictors, args.models, "--predictors")
+    cases = _predicted_cases(args.predictors, args.models)
 
-    def factory(name: str):
-        return lambda variable: make_predictor(name, variable, **options[name])
+    def factory(case):
+        return lambda variable: make_predictor(case.predictor, variable, **case.options)
 
     configs = [EpisodeConfig.make(track=args.track, operator=op, case="ideal", seed=args.seed)
                for op in args.operators]
     runs = ideal_runs(args.operators, args.track, args.seed, jobs=args.jobs,
                       scheduler=args.scheduler)
-    study = open_loop_study(runs, {n: factory(n) for n in args.predictors}, spec, args.seed)
+    # One study per replica of the learned predictors (the first also has the others).
+    studies = []
+    for r in sorted(set(replica_numbers(cases))):
+        chosen = [c for c, k in zip(cases, replica_numbers(cases), strict=True) if k == r]
+        studies.append(open_loop_study(runs, {c.predictor: factory(c) for c in chosen}, spec,
+                                       args.seed))
+    table = pool_replicas([s.table for s in studies])
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    study.table.to_csv(out / "table.csv")
+    table.to_csv(out / "table.csv")
+    summary = replica_summary([s.table for s in studies])
+    write_csv(summary, out / "replicas.csv")
     (out / "table.md").write_text(
         f"# Open loop, track {args.track}, delay {spec.label}, seed {args.seed}\n\n"
-        f"## Delta_n (%)\n\n{study.table.to_markdown('delta_n')}\n"
-        f"## RMSE\n\n{study.table.to_markdown('rmse', digits=4)}",
+        f"## Delta_n (%), mean over {len(studies)} trained replica(s)\n\n"
+        f"{table.to_markdown('delta_n')}\n"
+        f"## RMSE\n\n{table.to_markdown('rmse', digits=4)}\n"
+        f"## Mean Delta_n (%) with the 95 % t interval over replicas (`_ci`: half-width)\n\n"
+        f"{markdown_table(summary, digits=1)}",
         encoding="utf-8",
     )
-    figures = save_figures(study, out / "figures")
+    figures = save_figures(studies[0], out / "figures")
     config = {
         "command": "evaluate open-loop",
         "options": {k: (str(v) if isinstance(v, Path) else v)
@@ -324,7 +348,10 @@ def _open_loop(args: argparse.Namespace) -> int:
         "versions": versions(),
     }
     _write_json(out / "config.json", config)
-    for name in args.predictors:
-        print(f"{name:12s} mean Delta_n {study.table.mean(name):6.1f} %")
-    print(f"wrote table.csv, table.md, {len(figures)} figures and config.json to {out}")
+    for row in summary:
+        spread = "" if row["replicas"] < 2 else (f" +- {row['mean_ci']:.1f} (95 % t, "
+                                                  f"{row['replicas']} replicas)")
+        print(f"{row['predictor']:14s} mean Delta_n {row['mean']:6.1f} %{spread}")
+    print(f"wrote table.csv, table.md, replicas.csv, {len(figures)} figures and config.json "
+          f"to {out}")
     return 0

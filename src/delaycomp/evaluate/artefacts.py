@@ -163,17 +163,20 @@ class ClosedLoopResult:
     rows: list[dict[str, Any]]
     recovery: list[dict[str, Any]]
     figures: list[FigureFile]
+    #: Recovered shares with bootstrap intervals (``closed_loop.recovery_intervals``).
+    intervals: list[dict[str, Any]]
 
     def save(self, folder: Path) -> None:
         write_csv(self.rows, folder / "table.csv")
         write_csv(self.recovery, folder / "recovery.csv")
+        write_csv(self.intervals, folder / "recovery_intervals.csv")
         _write_index(folder, "closed-loop", self.figures, rows=self.rows,
-                     recovery=self.recovery)
+                     recovery=self.recovery, intervals=self.intervals)
 
     @classmethod
     def load(cls, folder: Path) -> ClosedLoopResult:
         index, figures = _read_index(folder, "closed-loop")
-        return cls(index["rows"], index["recovery"], figures)
+        return cls(index["rows"], index["recovery"], figures, index["intervals"])
 
 
 @dataclass

@@ -5,10 +5,19 @@ predictors) over several seeds; the table gives per operator and case the paper'
 Gamma per coupling variable (L2 norms over the run), their RMS versions, and the completion
 time, averaged over seeds. :func:`recovered_share` gives the share of the delay-induced loss
 that prediction wins back: ``(delayed - predicted) / (delayed - ideal)``.
+
+A learned predictor may run once per trained replica (the same network trained with several
+seeds: cases that share a label); its rows pool every replica's runs. :func:`recovery_intervals`
+puts a percentile-bootstrap interval on each recovered share: the ideal and delayed runs'
+seeds are resampled, and a predicted case's replicas, then each drawn replica's seeds (a
+two-level bootstrap, so that the spread between training seeds counts as well as the spread
+between episodes). With two seeds and one replica an interval says little; the README's
+Table IV uses three of each.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,13 +28,15 @@ from delaycomp.config import config_name
 from delaycomp.evaluate.artefacts import FigureFile
 from delaycomp.evaluate.episodes import write_episode
 from delaycomp.evaluate.grid import run_grid
+from delaycomp.evaluate.intervals import bootstrap_indices
 from delaycomp.evaluate.tables import markdown_table, write_csv
 from delaycomp.sim.channel import DelaySpec
 from delaycomp.sim.episode import EpisodeConfig
 
-__all__ = ["METRICS", "Case", "ClosedLoopReport", "closed_loop_configs", "closed_loop_table",
-           "recovered_share", "recovery_table", "closed_loop_report", "delay_sweep",
-           "sweep_summary", "plot_completion_times", "plot_sweep"]
+__all__ = ["METRICS", "Case", "ClosedLoopReport", "replica_numbers", "closed_loop_configs",
+           "closed_loop_table", "recovered_share", "recovery_table", "recovery_intervals",
+           "interval_cells", "closed_loop_report", "delay_sweep", "sweep_summary",
+           "plot_completion_times", "plot_sweep"]
 
 METRICS = ("Omega_x_mv", "Omega_x_mw", "Gamma_f_ev", "Gamma_f_ew",
            "Omega_rms_x_mv", "Omega_rms_x_mw", "Gamma_rms_f_ev", "Gamma_rms_f_ew",
@@ -49,6 +60,16 @@ class Case:
         if not self.label:
             object.__setattr__(self, "label", self.case if self.predictor is None
                                else f"{self.case}-{self.predictor}")
+
+
+def replica_numbers(cases: Sequence[Case]) -> list[int]:
+    """Replica number of each case among the cases that share its label (0, 1, ...)."""
+    seen: dict[str, int] = {}
+    out = []
+    for case in cases:
+        out.append(seen.get(case.label, 0))
+        seen[case.label] = out[-1] + 1
+    return out
 
 
 def closed_loop_configs(operators: Sequence[str], track: str, cases: Sequence[Case],
@@ -122,11 +143,101 @@ def recovery_table(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
+def _case_values(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence[dict],
+                 metric: str) -> dict[tuple[str, str], np.ndarray]:
+    """Per (operator, label): ``metric`` of each run, shape (replicas, seeds); NaN for the
+    completion time of a run that did not finish (as :func:`closed_loop_table` leaves it out).
+    """
+    cases = list(dict.fromkeys(case for case, _ in runs))
+    replica = dict(zip(cases, replica_numbers(cases), strict=True))
+    cells: dict[tuple[str, str], dict[int, list[float]]] = {}
+    for (case, c), s in zip(runs, summaries, strict=True):
+        value = s[metric] if metric != "completion_time_s" or s["finished"] else np.nan
+        replicas = cells.setdefault((c.operator, case.label), {})
+        replicas.setdefault(replica[case], []).append(float(value))
+    return {k: np.array(list(v.values())) for k, v in cells.items()}
+
+
+def _resampled_means(values: np.ndarray, draws: int, seed: int) -> np.ndarray:
+    """Two-level bootstrap of the mean of ``values`` (replicas, seeds): ``(draws,)``."""
+    n_rep, n_seed = values.shape
+    reps = bootstrap_indices(n_rep, draws, seed)
+    seeds = np.random.default_rng(seed + 1).integers(0, n_seed, size=(draws, n_rep, n_seed))
+    return _nanmean(values[reps[:, :, None], seeds], axis=(1, 2))
+
+
+def _nanmean(values: np.ndarray, axis) -> np.ndarray:
+    """``np.nanmean`` without its warning for an all-NaN slice (a resample of unfinished runs
+    only: NaN, left out of the interval)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(values, axis=axis)
+
+
+def recovery_intervals(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence[dict],
+                       *, confidence: float = 0.95, draws: int = 2000) -> list[dict]:
+    """Long rows (case, operator or ``"mean"``, metric): the recovered share of
+    :func:`recovery_table`, its bootstrap interval ``ci_low``, ``ci_high`` and the runs behind
+    the predicted value (replicas x seeds)."""
+    out = []
+    ops = list(dict.fromkeys(c.operator for _, c in runs))
+    labels = [k for k in dict.fromkeys(case.label for case, _ in runs) if k.startswith("predicted")]
+    q = ((1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0)
+    for m, metric in enumerate(RECOVERY_METRICS):
+        values = _case_values(runs, summaries, metric)
+        boot = {k: _resampled_means(v, draws, seed=10 * m + n)
+                for n, (k, v) in enumerate(values.items())}
+        for label in labels:
+            shares, point = [], []
+            for op in ops:
+                if not all((op, k) in values for k in ("ideal", "delayed", label)):
+                    continue
+                i, d, p = (boot[(op, k)] for k in ("ideal", "delayed", label))
+                with np.errstate(all="ignore"):
+                    shares.append((d - p) / (d - i))
+                means = [float(np.nanmean(values[(op, k)])) for k in ("ideal", "delayed", label)]
+                point.append(recovered_share(*means))
+                out.append(_interval_row(label, op, metric, point[-1], shares[-1], q,
+                                         values[(op, label)].size))
+            if shares:
+                finite = [v for v in point if np.isfinite(v)]
+                mean_draws = _nanmean(np.vstack(shares), axis=0)
+                out.append(_interval_row(label, "mean", metric,
+                                         float(np.mean(finite)) if finite else float("nan"),
+                                         mean_draws, q, None))
+    return out
+
+
+def _interval_row(label: str, operator: str, metric: str, share: float, draws: np.ndarray,
+                  q: tuple[float, float], runs: int | None) -> dict:
+    finite = draws[np.isfinite(draws)]
+    low, high = (np.quantile(finite, q) if finite.size else (np.nan, np.nan))
+    return {"case": label, "operator": operator, "metric": metric, "recovered_share": share,
+            "ci_low": float(low), "ci_high": float(high), "predicted_runs": runs}
+
+
+def interval_cells(intervals: Sequence[dict]) -> list[dict]:
+    """:func:`recovery_intervals` in the layout of :func:`recovery_table`: a row per case and
+    operator, each metric as ``"share [low, high]"`` (shares as fractions)."""
+    def cell(r: dict) -> str:
+        return f"{r['recovered_share']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]"
+
+    rows: dict[tuple[str, str], dict] = {}
+    for r in intervals:
+        row = rows.setdefault((r["case"], r["operator"]),
+                              {"operator": r["operator"], "case": r["case"]})
+        row[r["metric"]] = cell(r)
+        if r["predicted_runs"] is not None:
+            row["runs"] = r["predicted_runs"]
+    return list(rows.values())
+
+
 @dataclass
 class ClosedLoopReport:
     rows: list[dict]
     recovery: list[dict]
     markdown: str
+    intervals: list[dict] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
     figures: list[FigureFile] = field(default_factory=list)
 
@@ -145,16 +256,20 @@ def closed_loop_report(operators: Sequence[str], track: str, cases: Sequence[Cas
     summaries = [s for s, _ in results]
     rows = closed_loop_table(runs, summaries)
     recovery = recovery_table(rows)
+    intervals = recovery_intervals(runs, summaries)
     md = (f"## Closed loop, track {track}, delay {delay.label}, seeds {list(seeds)}\n\n"
           + markdown_table(rows, digits=4)
           + "\n### Share of the delay-induced loss recovered by prediction\n\n"
-          + markdown_table(recovery, digits=2))
-    report = ClosedLoopReport(rows, recovery, md)
+          + markdown_table(recovery, digits=2)
+          + "\n### The same with 95 % bootstrap intervals (seeds and trained replicas)\n\n"
+          + markdown_table(interval_cells(intervals), digits=2))
+    report = ClosedLoopReport(rows, recovery, md, intervals)
     if out_dir is None:
         return report
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    report.files += [write_csv(rows, out / "table.csv"), write_csv(recovery, out / "recovery.csv")]
+    report.files += [write_csv(rows, out / "table.csv"), write_csv(recovery, out / "recovery.csv"),
+                     write_csv(intervals, out / "recovery_intervals.csv")]
     (out / "table.md").write_text(md, encoding="utf-8")
     completion = plot_completion_times(rows, out / "completion_times.png")
     report.files += [out / "table.md", completion]

@@ -37,8 +37,9 @@ import numpy as np
 from pydantic import Field
 
 from delaycomp.config import StrictModel, load_toml, resolve_config
-from delaycomp.evaluate.closed_loop import RECOVERY_METRICS, Case
+from delaycomp.evaluate.closed_loop import RECOVERY_METRICS, Case, replica_numbers
 from delaycomp.evaluate.grid import run_grid
+from delaycomp.evaluate.intervals import bootstrap_indices
 from delaycomp.evaluate.tables import markdown_table, write_csv
 from delaycomp.sim.channel import parse_delay
 from delaycomp.sim.episode import EpisodeConfig
@@ -142,11 +143,6 @@ def pooled_recovered_share(ideal: np.ndarray, delayed: np.ndarray,
     return float("nan") if lost == 0 else float(1.0 - np.sum((p - i) / i) / lost)
 
 
-def _bootstrap_seeds(n_seeds: int, draws: int, seed: int = 0) -> np.ndarray:
-    """``draws`` resamples (with replacement) of the seed indices, shape (draws, n_seeds)."""
-    return np.random.default_rng(seed).integers(0, n_seeds, size=(draws, n_seeds))
-
-
 def harm_cells(ideal: np.ndarray, delayed: np.ndarray, predicted: np.ndarray, *,
                confidence: float = 0.95, draws: int = 2000) -> np.ndarray:
     """Per cell (rows; seeds in columns): is prediction worse than none beyond seed noise?
@@ -156,7 +152,7 @@ def harm_cells(ideal: np.ndarray, delayed: np.ndarray, predicted: np.ndarray, *,
     """
     i, d, p = (np.asarray(a, dtype=float) for a in (ideal, delayed, predicted))
     excess = (p - d) / i
-    idx = _bootstrap_seeds(excess.shape[1], draws)
+    idx = bootstrap_indices(excess.shape[1], draws)
     means = excess[:, idx].mean(axis=2)  # (cells, draws)
     return np.quantile(means, (1.0 - confidence) / 2.0, axis=1) > 0.0
 
@@ -165,7 +161,7 @@ def share_interval(ideal: np.ndarray, delayed: np.ndarray, predicted: np.ndarray
                    confidence: float = 0.95, draws: int = 2000) -> tuple[float, float]:
     """Percentile bootstrap interval of :func:`pooled_recovered_share`, seeds resampled
     together across cells."""
-    idx = _bootstrap_seeds(np.asarray(ideal).shape[1], draws)
+    idx = bootstrap_indices(np.asarray(ideal).shape[1], draws)
     shares = np.array([pooled_recovered_share(ideal[:, k], delayed[:, k], predicted[:, k])
                        for k in idx])
     if np.isnan(shares).all():  # the delay cost nothing in any resample
@@ -243,16 +239,6 @@ def _conditions(spec: GeneralisationSpec, out: Path, rtt_dir: Path) -> list[_Con
     return [_Condition(t, o, d) for t in spec.tracks for o in operators for d in delays]
 
 
-def _replicas(cases: Sequence[Case]) -> list[int]:
-    """Replica number of each case among the cases that share its label (0, 1, ...)."""
-    seen: dict[str, int] = {}
-    out = []
-    for case in cases:
-        out.append(seen.get(case.label, 0))
-        seen[case.label] = out[-1] + 1
-    return out
-
-
 def _configs(spec: GeneralisationSpec, conditions: Sequence[_Condition],
              cases: Sequence[Case]) -> dict[tuple, EpisodeConfig]:
     """Every run, keyed by (label, replica, track, operator, delay or None, seed)."""
@@ -266,7 +252,7 @@ def _configs(spec: GeneralisationSpec, conditions: Sequence[_Condition],
                 None, case="ideal", **common)
             runs[("delayed", 0, c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
                 delay, case="delayed", **common)
-            for case, r in zip(cases, _replicas(cases), strict=True):
+            for case, r in zip(cases, replica_numbers(cases), strict=True):
                 runs[(case.label, r, c.track, c.operator, c.delay, seed)] = EpisodeConfig.make(
                     delay, case="predicted", predictor=case.predictor,
                     predictor_options=case.options, **common)

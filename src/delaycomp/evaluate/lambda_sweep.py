@@ -37,17 +37,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from delaycomp.config import ConfigError
 from delaycomp.data.datasets import CouplingDataset
-from delaycomp.evaluate.open_loop import OpenLoopTable, open_loop_study
+from delaycomp.evaluate.intervals import t_interval
+from delaycomp.evaluate.open_loop import open_loop_study
 from delaycomp.predict.physics import PHYSICS_FORMS
 from delaycomp.predict.training import TrainingProfile, torch_state, train_models
 from delaycomp.signals import COUPLING_VARIABLES
 
-__all__ = ["SweepCell", "SCORE_COLUMNS", "sweep_cells", "cell_scores", "run_cell", "run_sweep",
-           "summarise", "paired_differences", "t_interval", "write_sweep", "plot_sweep"]
+__all__ = ["SweepCell", "SCORE_COLUMNS", "sweep_cells", "run_cell", "run_sweep",
+           "summarise", "paired_differences", "write_sweep", "plot_sweep"]
 
 SCORE_COLUMNS = (*COUPLING_VARIABLES, "mean")
 """Scores of a cell: mean ``Delta_n`` (%) per variable over the operators, and over all."""
@@ -96,13 +96,6 @@ def sweep_cells(lams: Sequence[float], forms: Sequence[str],
             for lam, form in dict.fromkeys(rows)]
 
 
-def cell_scores(table: OpenLoopTable, predictor: str = "pilstm") -> dict[str, float]:
-    """:data:`SCORE_COLUMNS` of one open-loop table: mean ``Delta_n`` per variable and overall."""
-    scores = {v: float(np.mean([table.value(op, v, predictor) for op in table.operators]))
-              for v in table.variables}
-    return scores | {"mean": table.mean(predictor)}
-
-
 def run_cell(cell: SweepCell, dataset: CouplingDataset, profile: TrainingProfile,
              runs: Mapping[int, Mapping[str, np.ndarray]], out: Path, *,
              delay: str = "1.25", seed: int = 0, threads: int = 1,
@@ -131,7 +124,7 @@ def run_cell(cell: SweepCell, dataset: CouplingDataset, profile: TrainingProfile
         runs, {"pilstm": lambda variable: make_predictor("pilstm", variable, models=out)},
         delay, seed)
     study.table.to_csv(out / "table.csv")
-    record = asdict(cell) | cell_scores(study.table)
+    record = asdict(cell) | study.table.scores("pilstm")
     done.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     return record
 
@@ -159,18 +152,6 @@ def run_sweep(cells: Sequence[SweepCell], dataset: CouplingDataset, profile: Tra
                                     report=report, **options))
             summary = write_sweep(records, out, confidence, figure=i == len(cells))
     return summary
-
-
-def t_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
-    """Mean and half-width of the two-sided Student t interval (half-width nan for one value).
-
-    ``half = t.ppf((1 + confidence) / 2, n - 1) * std(values, ddof=1) / sqrt(n)``.
-    """
-    x = np.asarray(values, dtype=float)
-    if len(x) < 2:
-        return float(x.mean()), math.nan
-    half = stats.t.ppf(0.5 + confidence / 2.0, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x))
-    return float(x.mean()), float(half)
 
 
 def summarise(records: Sequence[Mapping], confidence: float = 0.95) -> list[dict]:

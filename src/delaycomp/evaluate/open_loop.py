@@ -11,6 +11,11 @@ two variables of one direction (``x_mv`` and ``x_mw``, or ``f_ev`` and ``f_ew``)
 as they travel in the same packets; the realisation is drawn from
 ``SeedSequence(seed, spawn_key=(operator, direction))``. Scores use the ticks from the first
 arrival on (before it, the delayed signal and every predictor hold 0 and say nothing).
+
+A learned predictor trained several times (one model folder per training seed) is replayed once
+per replica on the same runs and channels: :func:`pool_replicas` gives the table of the mean
+over replicas per cell, :func:`replica_summary` each predictor's scores with a Student t
+interval over the replicas (the spread that training seeds alone produce).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
+from delaycomp.evaluate.intervals import t_interval
 from delaycomp.evaluate.metrics import delta_n, rmse
 from delaycomp.predict.base import Predictor, make_predictor
 from delaycomp.signals import COUPLING_VARIABLES, channel_seed
@@ -34,6 +40,8 @@ __all__ = [
     "OpenLoopTable",
     "OpenLoopStudy",
     "open_loop_study",
+    "pool_replicas",
+    "replica_summary",
     "ideal_runs",
 ]
 
@@ -96,6 +104,12 @@ class OpenLoopTable:
     def mean(self, predictor: str, metric: str = "delta_n") -> float:
         """Mean of ``metric`` over all operators and variables for ``predictor``."""
         return float(np.mean([getattr(r, metric) for r in self.rows if r.predictor == predictor]))
+
+    def scores(self, predictor: str) -> dict[str, float]:
+        """Mean ``Delta_n`` over operators per variable, and ``"mean"`` over all cells."""
+        per_variable = {v: float(np.mean([self.value(op, v, predictor) for op in self.operators]))
+                        for v in self.variables}
+        return per_variable | {"mean": self.mean(predictor)}
 
     def to_csv(self, path: str | Path) -> None:
         """Write the rows (long format, one line per operator x variable x predictor)."""
@@ -194,6 +208,36 @@ def open_loop_study(
                     float(rmse(result.delayed[on], result.ideal[on])),
                 ))
     return OpenLoopStudy(OpenLoopTable(tuple(rows)), replays, spec, seed)
+
+
+def pool_replicas(tables: Sequence[OpenLoopTable]) -> OpenLoopTable:
+    """One table from studies of the same runs (replicas of some predictors): each (operator,
+    variable, predictor) cell holds the mean over the tables that have it, in first-seen order."""
+    cells: dict[tuple, list[OpenLoopRow]] = {}
+    for table in tables:
+        for r in table.rows:
+            cells.setdefault((r.operator, r.variable, r.predictor), []).append(r)
+    return OpenLoopTable(tuple(
+        OpenLoopRow(*key, *(float(np.mean([getattr(r, f) for r in rows]))
+                            for f in ("delta_n", "rmse", "rmse_delayed")))
+        for key, rows in cells.items()))
+
+
+def replica_summary(tables: Sequence[OpenLoopTable], confidence: float = 0.95) -> list[dict]:
+    """Per predictor: ``replicas`` (tables that have it), per variable and ``mean`` the mean
+    ``Delta_n`` over replicas with the t-interval half-width over them (``<column>_ci``; NaN
+    for one replica), and ``max_cell``, the largest cell of the pooled table."""
+    pooled = pool_replicas(tables)
+    out = []
+    for predictor in pooled.predictors:
+        scores = [t.scores(predictor) for t in tables if predictor in t.predictors]
+        row: dict = {"predictor": predictor, "replicas": len(scores)}
+        for column in scores[0]:
+            row[column], row[f"{column}_ci"] = t_interval([s[column] for s in scores],
+                                                          confidence)
+        row["max_cell"] = max(r.delta_n for r in pooled.rows if r.predictor == predictor)
+        out.append(row)
+    return out
 
 
 def ideal_runs(operators: Sequence[int], track: str = "C", seed: int = 0, *,

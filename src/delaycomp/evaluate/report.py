@@ -31,7 +31,7 @@ from delaycomp.evaluate.artefacts import (
     TrackMaps,
     TunedProfile,
 )
-from delaycomp.evaluate.closed_loop import recovered_share
+from delaycomp.evaluate.closed_loop import interval_cells, recovered_share
 from delaycomp.evaluate.tables import write_csv
 from delaycomp.provenance import versions
 from delaycomp.signals import COUPLING_VARIABLES
@@ -266,6 +266,10 @@ def _table4(doc: _Doc, closed: ClosedLoopResult, prof: Any, paper: dict, out: Pa
                        100 * recovered_share(*ct)])
     doc.table(["", *[f"{m} (%)" for m in metrics]], share_rows, digits=0)
     write_csv(csv_rows, out / "recovered_share.csv")
+    means = [r for r in interval_cells(closed.intervals) if r["operator"] == "mean"]
+    doc.p(f"The same means with 95 % bootstrap intervals over the {len(prof.closed_loop_seeds)} "
+          "closed-loop seeds (one trained model each; with two seeds an interval says little):")
+    doc.table(["case", *metrics], [[r["case"], *(r[m] for m in metrics)] for r in means])
     op1 = prof.operators[0]
     doc.p(f"Completion time, operator {op1}: ideal {by[(op1, 'ideal')]['completion_time_s']:.0f}"
           f" s, delayed {by[(op1, 'delayed')]['completion_time_s']:.0f} s, "

@@ -406,7 +406,8 @@ class Pipeline:
                 self.profile.operators, self.profile.closed_loop_track, cases,
                 parse_delay(self.profile.closed_loop_delay), self.profile.closed_loop_seeds,
                 jobs=self.jobs, out_dir=folder, scheduler=self.scheduler)
-            return ClosedLoopResult(report.rows, report.recovery, report.figures)
+            return ClosedLoopResult(report.rows, report.recovery, report.figures,
+                                    report.intervals)
 
         return self._run("closed-loop", {
             "configs": _files_sha256(*SIMULATOR_CONFIGS),

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from delaycomp.config import ConfigError
+from delaycomp.evaluate import grid
 from delaycomp.evaluate.grid import episode_stem, run_grid
 from delaycomp.sim.episode import EpisodeConfig
 
@@ -37,8 +38,9 @@ def test_processes_give_the_runs_of_one_process_in_order(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
-def test_a_local_dask_cluster_gives_the_same_summaries(tmp_path):
+def test_a_local_dask_cluster_gives_the_same_summaries(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(grid, "CHUNKS_PER_WORKER", 1)  # two tasks of two episodes each
     configs = _configs(n_seeds=1)
     local = run_grid(configs, jobs=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -50,8 +52,9 @@ def test_a_local_dask_cluster_gives_the_same_summaries(tmp_path):
     assert dask[0][1].log["t_s"][-1] > 0  # full results come back when asked for
 
 
-def test_a_dead_dask_worker_has_its_episodes_rerun(tmp_path):
+def test_a_dead_dask_worker_has_its_episodes_rerun(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(grid, "CHUNKS_PER_WORKER", 2)  # tasks of four episodes: one dies midway
     configs = _configs(n_seeds=4, max_time_s=20.0)
     expected = run_grid(configs, jobs=1)
     killed_at: list[int] = []

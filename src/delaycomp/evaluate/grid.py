@@ -6,7 +6,10 @@ Two executors run the same task (:func:`_run_one`: one episode, its files writte
 - a Dask distributed cluster (``scheduler="tcp://HOST:8786"``): the workers must have this
   package installed and see ``out_dir`` at the same path (a shared file system; with a
   ``LocalCluster`` that holds trivially). The scheduler reruns the episodes of a worker that
-  dies (Dask's ``allowed-failures``, 3 by default).
+  dies (Dask's ``allowed-failures``, 3 by default). Episodes go to the cluster in chunks, about
+  :data:`CHUNKS_PER_WORKER` per worker (:func:`_run_chunk`): a Dask task costs milliseconds of
+  scheduler, worker and client time, which on short episodes (a 20 s episode takes about 60 ms)
+  was a fifth of the work.
 
 Workers start with one compute thread each (set in the environment they start with, see
 :func:`process_pool`); the terrain tables are built (or loaded from their disk cache) and every
@@ -22,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -41,6 +45,11 @@ __all__ = ["episode_stem", "run_grid", "default_jobs", "process_pool", "map_proc
 #: Thread-count variables read by numpy's BLAS, numba and torch when they are imported.
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
+
+
+#: Dask tasks per worker: few enough that the per-task cost vanishes, enough that workers
+#: finishing at different times leave little idle tail.
+CHUNKS_PER_WORKER = 8
 
 
 class GridInterrupted(KeyboardInterrupt):
@@ -150,6 +159,11 @@ def _run_one(config: EpisodeConfig, out_dir: str | None, plots: bool,
     return result.summary, (result if keep_log else None)
 
 
+def _run_chunk(configs: Sequence[EpisodeConfig], *task_args) -> list:
+    """:func:`_run_one` for each of ``configs`` in turn (one Dask task)."""
+    return [_run_one(c, *task_args) for c in configs]
+
+
 def _prepare(configs: Sequence[EpisodeConfig]) -> None:
     """Build what every worker needs once, here: terrain tables go to their disk cache (workers
     only read it); every delay trace is read, so a bad file fails at once with its name."""
@@ -161,12 +175,13 @@ def _prepare(configs: Sequence[EpisodeConfig]) -> None:
 
 
 @contextlib.contextmanager
-def _executor(jobs: int, scheduler: str | None) -> Iterator[Executor]:
-    """Local processes, or a client of the Dask scheduler at ``scheduler``."""
+def _executor(jobs: int, scheduler: str | None) -> Iterator[tuple[Executor, int]]:
+    """Local processes, or a client of the Dask scheduler at ``scheduler``; with the number of
+    workers (``jobs`` locally, the cluster's workers when it connected)."""
     if scheduler is None:
         pool = process_pool(jobs)
         try:
-            yield pool
+            yield pool, jobs
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return
@@ -178,14 +193,15 @@ def _executor(jobs: int, scheduler: str | None) -> Iterator[Executor]:
         client = Client(scheduler, timeout="10s")
     except (OSError, TimeoutError, ValueError) as err:
         raise ConfigError(f"scheduler {scheduler}: cannot connect ({err})") from None
+    workers = max(1, len(client.scheduler_info().get("workers", {})))
     try:
         with client.get_executor(pure=False) as executor:
-            yield executor
+            yield executor, workers
     finally:
         client.close()
 
 
-def _stop(executor: Executor, futures: dict[Future, int]) -> None:
+def _stop(executor: Executor, futures: dict[Future, range]) -> None:
     """Cancel what has not started and end the workers now (Ctrl-C)."""
     for f in futures:
         f.cancel()
@@ -195,14 +211,20 @@ def _stop(executor: Executor, futures: dict[Future, int]) -> None:
     executor.shutdown(wait=False, cancel_futures=True)
 
 
-def _interrupted(configs: Sequence[EpisodeConfig], results: list, out: str | None) -> str:
-    done = sum(r is not None for r in results)
+def _interrupted(configs: Sequence[EpisodeConfig], results: list, out: str | None,
+                 since_ns: int) -> str:
     if out is None:
+        done = sum(r is not None for r in results)
         return f"{done} of {len(configs)} runs had finished; nothing was written"
+    done = 0
     for c, r in zip(configs, results, strict=True):
-        if r is None:  # a terminated worker's half-written file
-            for tmp in Path(out).glob(f".{episode_stem(c)}.*.tmp"):
-                tmp.unlink(missing_ok=True)
+        stem = episode_stem(c)
+        summary = Path(out) / f"{stem}.json"  # written last, renamed into place
+        if r is not None or (summary.exists() and summary.stat().st_mtime_ns >= since_ns):
+            done += 1  # back, or written by a task (a chunk) that had not reported yet
+            continue
+        for tmp in Path(out).glob(f".{stem}.*.tmp"):  # a terminated worker's half-written file
+            tmp.unlink(missing_ok=True)
     return (f"{done} of {len(configs)} runs had finished and were kept in {out} (their .parquet "
             f"and .json); the other {len(configs) - done} were stopped, no summary.csv written")
 
@@ -236,6 +258,7 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
         If the scheduler cannot be reached.
     """
     _prepare(configs)
+    start_ns = time.time_ns()
     out = None if out_dir is None else str(out_dir)
     jobs = jobs or default_jobs()
     results: list = [None] * len(configs)
@@ -250,21 +273,26 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
                           (out, plots, keep_logs))
     except KeyboardInterrupt:
         bar.close()
-        raise GridInterrupted(_interrupted(configs, results, out)) from None
+        raise GridInterrupted(_interrupted(configs, results, out, start_ns)) from None
     bar.close()
     return results
 
 
 def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
                   task_args: tuple) -> None:
-    with _executor(jobs, scheduler) as executor:
-        futures: dict[Future, int] = {}
+    with _executor(jobs, scheduler) as (executor, workers):
+        per_task = 1 if scheduler is None else max(1, len(configs) // (CHUNKS_PER_WORKER
+                                                                        * workers))
+        futures: dict[Future, range] = {}
         try:
-            futures = {executor.submit(_run_one, c, *task_args): i
-                       for i, c in enumerate(configs)}
+            chunks = [range(k, min(k + per_task, len(configs)))
+                      for k in range(0, len(configs), per_task)]
+            futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
+                       chunk for chunk in chunks}
             for f in as_completed(futures):
-                results[futures[f]] = f.result()
-                bar.update()
+                for i, result in zip(futures[f], f.result(), strict=True):
+                    results[i] = result
+                bar.update(len(futures[f]))
         except KeyboardInterrupt:
             _stop(executor, futures)
             raise

@@ -137,6 +137,18 @@ def _lambdas(text: str) -> list[float]:
 
 
 def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
+    o = studies.add_parser(
+        "one-step", help="paper Table II: one-step RMSE of trained networks on a data set",
+        description="Score the checkpoints of each models folder on every segment of DATA "
+                    "(training split, test1-3) and write table.csv / table.md: per variable "
+                    "and segment the mean RMSE over the folders (e.g. one per training seed) "
+                    "with its 95 %% t interval.")
+    o.add_argument("--data", required=True, type=Path, help="data set folder")
+    o.add_argument("--models", required=True, type=Path, nargs="+", metavar="DIR",
+                   help="model folder(s) written by train-all")
+    o.add_argument("--out", type=Path, default=Path("runs/one_step"))
+    o.set_defaults(func=_one_step, scheduler=None)
+
     s = studies.add_parser(
         "lambda-sweep",
         help="physics weight x form of F x training seed: open-loop Delta_n with t intervals",
@@ -160,6 +172,29 @@ def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
     s.add_argument("--jobs", type=jobs, default=None, help="processes for the ideal episodes")
     s.add_argument("--out", type=Path, default=Path("runs/lambda_sweep"))
     s.set_defaults(func=_lambda_sweep, scheduler=None)
+
+
+def _one_step(args: argparse.Namespace) -> int:
+    from delaycomp.data.datasets import read_dataset
+    from delaycomp.evaluate.offline import one_step_table
+    from delaycomp.evaluate.tables import markdown_table, write_csv
+
+    out_dir(args.out)
+    for folder in args.models:
+        if not folder.is_dir():
+            raise ConfigError(f"--models {folder}: no such folder")
+    rows = one_step_table(args.models, read_dataset(args.data))
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, args.out / "table.csv")
+    md = (f"# One-step RMSE (Table II), {len(args.models)} model folder(s), data {args.data}\n\n"
+          "Mean over the folders; `_ci`: half-width of the 95 % t interval.\n\n"
+          + markdown_table(rows, digits=6))
+    (args.out / "table.md").write_text(md, encoding="utf-8")
+    _write_json(args.out / "config.json", {
+        "command": "evaluate one-step", "data": str(args.data),
+        "models": [str(m) for m in args.models], "versions": versions()})
+    print(md)
+    return 0
 
 
 def _lambda_sweep(args: argparse.Namespace) -> int:

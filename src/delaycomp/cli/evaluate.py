@@ -125,6 +125,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--out", type=Path, default=Path("runs/generalisation"))
     add_scheduler(g)
     g.set_defaults(func=_generalisation)
+    _register_one_step(studies)
     _register_lambda_sweep(studies)
 
 
@@ -136,7 +137,7 @@ def _lambdas(text: str) -> list[float]:
             f"--lambda expects numbers like 0,0.01,0.1, got {text!r}") from None
 
 
-def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
+def _register_one_step(studies: argparse._SubParsersAction) -> None:
     o = studies.add_parser(
         "one-step", help="paper Table II: one-step RMSE of trained networks on a data set",
         description="Score the checkpoints of each models folder on every segment of DATA "
@@ -149,6 +150,8 @@ def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
     o.add_argument("--out", type=Path, default=Path("runs/one_step"))
     o.set_defaults(func=_one_step, scheduler=None)
 
+
+def _register_lambda_sweep(studies: argparse._SubParsersAction) -> None:
     s = studies.add_parser(
         "lambda-sweep",
         help="physics weight x form of F x training seed: open-loop Delta_n with t intervals",

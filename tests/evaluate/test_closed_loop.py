@@ -14,6 +14,7 @@ from delaycomp.evaluate.closed_loop import (
     recovery_intervals,
     recovery_table,
     replica_numbers,
+    run_stem,
     sweep_summary,
 )
 from delaycomp.sim.channel import parse_delay
@@ -139,6 +140,18 @@ def test_recovery_intervals_pool_replicas_and_resample_them():
     assert mean["recovered_share"] == pytest.approx(0.75) and mean["predicted_runs"] is None
     (cells_1, _) = interval_cells(rows)
     assert cells_1["Omega_x_mv"] == "0.75 [0.50, 1.00]" and cells_1["runs"] == 4
+    assert first["worse_than_delayed"] is False
+
+
+def test_worse_than_delayed_needs_every_resample_worse():
+    """Delayed 3; replicas at 4 and 5 (both worse): flagged. Replicas at 4 and 2: not."""
+    for levels, worse in (([[4.0, 4.0], [5.0, 5.0]], True), ([[4.0, 4.0], [2.0, 2.0]], False)):
+        runs, summaries = _replica_runs({"ideal": [[1.0, 1.0]], "delayed": [[3.0, 3.0]],
+                                         "predicted-conv": levels})
+        row = next(r for r in recovery_intervals(runs, summaries, draws=400)
+                   if r["metric"] == "Gamma_f_ev" and r["operator"] == "1")
+        assert row["worse_than_delayed"] is worse
+        assert interval_cells([row])[0]["Gamma_f_ev"].endswith(" worse") is worse
 
 
 def test_recovery_intervals_leave_unfinished_times_out():
@@ -152,3 +165,15 @@ def test_recovery_intervals_leave_unfinished_times_out():
     assert rows["completion_time_s"]["recovered_share"] == pytest.approx(0.5)
     assert rows["Omega_x_mv"]["recovered_share"] == pytest.approx((200 - 75.5) / 100)
     assert rows["completion_time_s"]["ci_low"] == pytest.approx(0.5)
+
+
+def test_replicas_write_runs_of_their_own():
+    """Three replicas x two seeds of one label: six stems, the first replica's untagged."""
+    runs, _ = _replica_runs({"ideal": [[1.0, 1.0]], "delayed": [[3.0, 3.0]],
+                             "predicted-conv": [[2.0, 2.0]] * 3})
+    from delaycomp.evaluate.closed_loop import _run_replicas
+
+    stems = [run_stem("A", case, c, r)
+             for (case, c), r in zip(runs, _run_replicas(runs), strict=True)]
+    assert len(set(stems)) == len(stems) == 2 + 2 + 6
+    assert "A_op1_predicted-conv_s1" in stems and "A_op1_predicted-conv_r2_s0" in stems

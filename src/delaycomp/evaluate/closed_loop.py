@@ -35,7 +35,7 @@ from delaycomp.sim.episode import EpisodeConfig
 
 __all__ = ["METRICS", "Case", "ClosedLoopReport", "replica_numbers", "closed_loop_configs",
            "closed_loop_table", "recovered_share", "recovery_table", "recovery_intervals",
-           "interval_cells", "closed_loop_report", "delay_sweep", "sweep_summary",
+           "interval_cells", "run_stem", "closed_loop_report", "delay_sweep", "sweep_summary",
            "plot_completion_times", "plot_sweep"]
 
 METRICS = ("Omega_x_mv", "Omega_x_mw", "Gamma_f_ev", "Gamma_f_ew",
@@ -85,6 +85,20 @@ def closed_loop_configs(operators: Sequence[str], track: str, cases: Sequence[Ca
                     case=case.case, predictor=case.predictor or "conv",
                     predictor_options=case.options, seed=seed)))
     return out
+
+
+def _run_replicas(runs: Sequence[tuple[Case, EpisodeConfig]]) -> list[int]:
+    """Replica number of each run's case (:func:`replica_numbers` over the distinct cases)."""
+    cases = list(dict.fromkeys(case for case, _ in runs))
+    replica = dict(zip(cases, replica_numbers(cases), strict=True))
+    return [replica[case] for case, _ in runs]
+
+
+def run_stem(track: str, case: Case, config: EpisodeConfig, replica: int = 0) -> str:
+    """File stem of a run in ``runs/``, e.g. ``C_op1_predicted-pilstm_r1_s0`` (the tag
+    ``_r<k>`` only for a trained replica after the first, so that none overwrites another)."""
+    tag = f"_r{replica}" if replica else ""
+    return f"{config_name(track)}_op{config_name(config.operator)}_{case.label}{tag}_s{config.seed}"
 
 
 def closed_loop_table(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence[dict]
@@ -148,13 +162,10 @@ def _case_values(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence
     """Per (operator, label): ``metric`` of each run, shape (replicas, seeds); NaN for the
     completion time of a run that did not finish (as :func:`closed_loop_table` leaves it out).
     """
-    cases = list(dict.fromkeys(case for case, _ in runs))
-    replica = dict(zip(cases, replica_numbers(cases), strict=True))
     cells: dict[tuple[str, str], dict[int, list[float]]] = {}
-    for (case, c), s in zip(runs, summaries, strict=True):
+    for (case, c), r, s in zip(runs, _run_replicas(runs), summaries, strict=True):
         value = s[metric] if metric != "completion_time_s" or s["finished"] else np.nan
-        replicas = cells.setdefault((c.operator, case.label), {})
-        replicas.setdefault(replica[case], []).append(float(value))
+        cells.setdefault((c.operator, case.label), {}).setdefault(r, []).append(float(value))
     return {k: np.array(list(v.values())) for k, v in cells.items()}
 
 
@@ -177,8 +188,11 @@ def _nanmean(values: np.ndarray, axis) -> np.ndarray:
 def recovery_intervals(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence[dict],
                        *, confidence: float = 0.95, draws: int = 2000) -> list[dict]:
     """Long rows (case, operator or ``"mean"``, metric): the recovered share of
-    :func:`recovery_table`, its bootstrap interval ``ci_low``, ``ci_high`` and the runs behind
-    the predicted value (replicas x seeds)."""
+    :func:`recovery_table`, its bootstrap interval ``ci_low``, ``ci_high``, the runs behind
+    the predicted value (replicas x seeds) and, per operator, ``worse_than_delayed``: the
+    lower end of the interval of ``(predicted - delayed) / ideal`` above 0 (the held-out
+    protocol's harm rule). An operator whose delayed value is close to (or below) ideal has a
+    share with a wide interval; its harm flag is what reads cleanly."""
     out = []
     ops = list(dict.fromkeys(c.operator for _, c in runs))
     labels = [k for k in dict.fromkeys(case.label for case, _ in runs) if k.startswith("predicted")]
@@ -195,10 +209,14 @@ def recovery_intervals(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Se
                 i, d, p = (boot[(op, k)] for k in ("ideal", "delayed", label))
                 with np.errstate(all="ignore"):
                     shares.append((d - p) / (d - i))
+                    excess = (p - d) / i
                 means = [float(np.nanmean(values[(op, k)])) for k in ("ideal", "delayed", label)]
                 point.append(recovered_share(*means))
                 out.append(_interval_row(label, op, metric, point[-1], shares[-1], q,
                                          values[(op, label)].size))
+                finite = excess[np.isfinite(excess)]
+                out[-1]["worse_than_delayed"] = bool(finite.size
+                                                     and np.quantile(finite, q[0]) > 0.0)
             if shares:
                 finite = [v for v in point if np.isfinite(v)]
                 mean_draws = _nanmean(np.vstack(shares), axis=0)
@@ -213,22 +231,24 @@ def _interval_row(label: str, operator: str, metric: str, share: float, draws: n
     finite = draws[np.isfinite(draws)]
     low, high = (np.quantile(finite, q) if finite.size else (np.nan, np.nan))
     return {"case": label, "operator": operator, "metric": metric, "recovered_share": share,
-            "ci_low": float(low), "ci_high": float(high), "predicted_runs": runs}
+            "ci_low": float(low), "ci_high": float(high), "predicted_runs": runs,
+            "worse_than_delayed": None}
 
 
 def interval_cells(intervals: Sequence[dict]) -> list[dict]:
     """:func:`recovery_intervals` in the layout of :func:`recovery_table`: a row per case and
-    operator, each metric as ``"share [low, high]"`` (shares as fractions)."""
+    operator, each metric as ``"share [low, high]"`` (shares as fractions), followed by
+    ``worse`` where the predicted case is worse than the delayed one beyond seed noise."""
     def cell(r: dict) -> str:
-        return f"{r['recovered_share']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]"
+        flag = " worse" if r["worse_than_delayed"] else ""
+        return f"{r['recovered_share']:.2f} [{r['ci_low']:.2f}, {r['ci_high']:.2f}]{flag}"
 
     rows: dict[tuple[str, str], dict] = {}
     for r in intervals:
         row = rows.setdefault((r["case"], r["operator"]),
-                              {"operator": r["operator"], "case": r["case"]})
+                              {"operator": r["operator"], "case": r["case"],
+                               "runs": r["predicted_runs"] or ""})
         row[r["metric"]] = cell(r)
-        if r["predicted_runs"] is not None:
-            row["runs"] = r["predicted_runs"]
     return list(rows.values())
 
 
@@ -276,10 +296,11 @@ def closed_loop_report(operators: Sequence[str], track: str, cases: Sequence[Cas
     report.figures.append(FigureFile(completion, {"kind": "completion-times"}))
     from delaycomp.evaluate.episode_plots import plot_episode
 
-    for (case, c), (s, result) in zip(runs, results, strict=True):
-        stem = f"{config_name(track)}_op{config_name(c.operator)}_{case.label}_s{c.seed}"
+    replicas = _run_replicas(runs)
+    for (case, c), r, (s, result) in zip(runs, replicas, results, strict=True):
+        stem = run_stem(track, case, c, r)
         write_episode(result, out / "runs", stem)
-        if c.operator == operators[0] and c.seed == seeds[0]:
+        if c.operator == operators[0] and c.seed == seeds[0] and r == 0:
             png = plot_episode(result.track, result.log, s, out / f"panels_{stem}.png")
             report.files.append(png)
             report.figures.append(FigureFile(png, {"kind": "panels", "operator": c.operator,

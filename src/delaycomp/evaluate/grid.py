@@ -7,9 +7,9 @@ Two executors run the same task (:func:`_run_one`: one episode, its files writte
   package installed and see ``out_dir`` at the same path (a shared file system; with a
   ``LocalCluster`` that holds trivially). The scheduler reruns the episodes of a worker that
   dies (Dask's ``allowed-failures``, 3 by default). Episodes go to the cluster in chunks, about
-  :data:`CHUNKS_PER_WORKER` per worker (:func:`_run_chunk`): a Dask task costs milliseconds of
-  scheduler, worker and client time, which on short episodes (a 20 s episode takes about 60 ms)
-  was a fifth of the work.
+  :data:`CHUNKS_PER_WORKER` per worker (:func:`_run_chunk`; chunk ``k`` holds runs ``k, k + n,
+  k + 2n, ...``): a Dask task costs milliseconds of scheduler, worker and client time, which on
+  short episodes (a 20 s episode takes about 60 ms) was a fifth of the work.
 
 Workers start with one compute thread each (set in the environment they start with, see
 :func:`process_pool`); the terrain tables are built (or loaded from their disk cache) and every
@@ -281,12 +281,14 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
 def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
                   task_args: tuple) -> None:
     with _executor(jobs, scheduler) as (executor, workers):
-        per_task = 1 if scheduler is None else max(1, len(configs) // (CHUNKS_PER_WORKER
-                                                                        * workers))
+        # One episode per task locally; on a cluster about CHUNKS_PER_WORKER tasks per worker,
+        # each taking every n-th run, so that tasks mix the grid's long and short episodes
+        # (runs of one case lie side by side) and take about the same time.
+        n_tasks = len(configs) if scheduler is None else min(len(configs),
+                                                              CHUNKS_PER_WORKER * workers)
         futures: dict[Future, range] = {}
         try:
-            chunks = [range(k, min(k + per_task, len(configs)))
-                      for k in range(0, len(configs), per_task)]
+            chunks = [range(k, len(configs), n_tasks) for k in range(n_tasks)]
             futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
                        chunk for chunk in chunks}
             for f in as_completed(futures):

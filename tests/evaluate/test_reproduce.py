@@ -129,3 +129,40 @@ def test_a_budget_of_zero_trials_is_refused(first_run):
     tmp, out = first_run
     with pytest.raises(ValueError, match="tune_trials"):
         reproduce(str(tmp / "micro.toml"), out, tune=True, tune_trials=0)
+
+
+def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
+    """Tuned rows are the PiLSTM's: a depth-1 row (what tuning found for three variables of
+    the paper profile) gives the LSTM+GRU model its minimum of two layers, and says so."""
+    from delaycomp.data.datasets import (
+        DatasetSpec,
+        SourceSpec,
+        build_dataset,
+        synthetic_logs,
+        write_dataset,
+    )
+    from delaycomp.evaluate.reproduce import _train_one
+    from delaycomp.predict.training import (
+        PilstmConfig,
+        TrainingProfile,
+        VariableHyperparameters,
+        dump_pilstm_config,
+        load_checkpoint,
+    )
+
+    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=3.0,
+                                         duration_s=8.0),), tests=())
+    write_dataset(tmp_path / "data", build_dataset(spec, synthetic_logs(spec), "1.25"))
+    row = VariableHyperparameters(learning_rate=0.01, dense_units=4, depth=1, units=4,
+                                  clip_threshold=1.0)
+    profile = TrainingProfile(epochs=1, batch_size=16, patience=1, lam=0.0, threads=1,
+                              window=10, horizon=0, variables={"x_mw": row})
+    config = tmp_path / "profiles.toml"
+    config.write_text(dump_pilstm_config(PilstmConfig(profiles={"tuned": profile})))
+    for cell, depth in (("lstm_gru", 2), ("gru", 1)):
+        out = tmp_path / cell
+        info = _train_one(str(tmp_path / "data"), "x_mw", "tuned", str(config), cell, None,
+                          str(out))
+        assert (info["depth"], info["depth_raised"]) == (depth, cell == "lstm_gru")
+        _, meta = load_checkpoint(out / "x_mw", variable="x_mw")
+        assert meta.architecture.depth == depth and meta.architecture.cell == cell

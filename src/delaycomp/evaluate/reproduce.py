@@ -116,8 +116,14 @@ SIMULATOR_CONFIGS = ("rover.toml", "haptic.toml", "control.toml", "operators/*.t
 
 def _train_one(dataset_dir: str, variable: str, profile_name: str, config: str | None,
                cell: str, lam: float | None, out_dir: str) -> dict[str, Any]:
-    """Worker: train and save one network (one thread per process)."""
+    """Worker: train and save one network (one thread per process).
+
+    Every model trains with the profile's rows (tuned rows are tuned for the PiLSTM); where a
+    row has fewer layers than the cell needs (a tuned depth 1 for the LSTM+GRU hybrid), the
+    depth is raised to the cell's minimum and the returned facts say so (``depth_raised``).
+    """
     from delaycomp.data.datasets import read_dataset
+    from delaycomp.predict.networks import MIN_DEPTH
     from delaycomp.predict.training import load_profile, save_checkpoint, train, write_history
 
     profile = load_profile(profile_name, config)
@@ -125,13 +131,19 @@ def _train_one(dataset_dir: str, variable: str, profile_name: str, config: str |
     if lam is not None:
         update["lam"] = lam
     profile = profile.model_copy(update=update)
+    row = profile.hyperparameters(variable)
+    raised = row.depth < MIN_DEPTH[cell]
+    if raised:
+        row = row.model_copy(update={"depth": MIN_DEPTH[cell]})
     start = time.perf_counter()
-    result = train(read_dataset(dataset_dir), variable, profile, cell=cell, progress=False)
+    result = train(read_dataset(dataset_dir), variable, profile, cell=cell, hyperparameters=row,
+                   progress=False)
     save_checkpoint(Path(out_dir) / variable, result.model, result.meta)
     write_history(Path(out_dir) / f"{variable}_history", result.history)
     return {"variable": variable, "wall_s": time.perf_counter() - start,
             "best_epoch": result.meta.best_epoch, "epochs_run": result.meta.epochs_run,
-            "best_val_loss": result.meta.best_val_loss}
+            "best_val_loss": result.meta.best_val_loss, "depth": row.depth,
+            "depth_raised": raised}
 
 
 def _tune_one(dataset_dir: str, variable: str, profile_name: str, config: str | None,
@@ -346,8 +358,10 @@ class Pipeline:
                         for v in COUPLING_VARIABLES]
                 infos = self._map(_train_one, args)
                 for info in infos:
+                    raised = (f", depth raised to {info['depth']} ({model.cell} needs it)"
+                              if info["depth_raised"] else "")
                     self.log(f"    {model.name} {info['variable']}: {info['wall_s']:.1f} s, "
-                             f"best epoch {info['best_epoch']}/{info['epochs_run']}")
+                             f"best epoch {info['best_epoch']}/{info['epochs_run']}{raised}")
                 return TrainedModels(folder, infos)
 
             out[model.name] = self._run(train_stage(model.name), {

@@ -31,9 +31,13 @@ from torch import nn
 
 from delaycomp.config import StrictModel
 
-__all__ = ["Architecture", "RecurrentPredictorNet", "ACTIVATIONS"]
+__all__ = ["Architecture", "RecurrentPredictorNet", "ACTIVATIONS", "MIN_DEPTH"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+
+#: Fewest recurrent layers of each cell type: the hybrid has an LSTM and a GRU layer.
+MIN_DEPTH = {"lstm": 1, "gru": 1, "lstm_gru": 2}
 
 
 class Architecture(StrictModel):
@@ -48,7 +52,7 @@ class Architecture(StrictModel):
 
     @model_validator(mode="after")
     def _hybrid_needs_two_layers(self) -> Architecture:
-        if self.cell == "lstm_gru" and self.depth < 2:
+        if self.depth < MIN_DEPTH[self.cell]:
             raise ValueError("cell 'lstm_gru' needs depth >= 2 (one LSTM and one GRU layer)")
         return self
 

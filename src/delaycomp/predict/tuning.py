@@ -64,6 +64,7 @@ from tqdm.auto import tqdm
 
 from delaycomp.config import ConfigError
 from delaycomp.data.datasets import CouplingDataset
+from delaycomp.predict.networks import MIN_DEPTH
 from delaycomp.predict.training import (
     PilstmConfig,
     TrainingProfile,
@@ -308,7 +309,7 @@ def _quiet_optuna() -> Iterator[None]:
 def _objective(dataset: CouplingDataset, variable: str, profile: TrainingProfile,
                space: TuningSpace, cell: str, n_trials: int, sampler: _SeededPerTrial):
     """One trial: a training run with sampled hyperparameters; its best validation RMSE."""
-    min_depth = 2 if cell == "lstm_gru" else 1
+    min_depth = MIN_DEPTH[cell]
     worker = f"{socket.gethostname()}:{os.getpid()}"
 
     def objective(trial: optuna.Trial) -> float:

@@ -344,7 +344,7 @@ def write_report(prof: Any, out: Path, stages: Sequence[StageResult], *, table2:
     doc.p(f"Profile '{prof.name}': {prof.description}. Generated "
           f"{dt.datetime.now().isoformat(timespec='seconds')} in {wall_s:.0f} s wall time "
           "(cached stages count their original time below).")
-    if prof.name != "paper":
+    if prof.training_profile != "paper":  # the training profile sets the network sizes
         doc.p("This profile trains smaller networks for fewer epochs than the paper's Table I "
               "to fit a 2-core machine in minutes; `delaycomp reproduce --profile paper` uses "
               "the paper's settings.")

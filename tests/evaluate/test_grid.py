@@ -151,3 +151,21 @@ def test_pool_workers_start_with_one_thread_and_the_parent_keeps_its_environment
         seen = [f.result() for f in [pool.submit(_thread_env) for _ in range(4)]]
     assert seen == [("1", 1)] * 4
     assert os.environ.get("OMP_NUM_THREADS") == before
+
+
+def test_an_interrupted_grid_counts_the_runs_its_tasks_wrote(tmp_path):
+    """A chunk that wrote some runs before Ctrl-C has not reported them: the message counts
+    their summaries written since the grid started (not an older run's file), and removes a
+    half-written file."""
+    configs = _configs(n_seeds=2)[:4]
+    stems = [episode_stem(c) for c in configs]
+    (tmp_path / f"{stems[0]}.json").write_text("{}")  # from an earlier grid
+    old = time.time_ns() - 10**9
+    os.utime(tmp_path / f"{stems[0]}.json", ns=(old, old))
+    start_ns = time.time_ns() - 1
+    (tmp_path / f"{stems[1]}.json").write_text("{}")  # written by a task, not reported yet
+    (tmp_path / f".{stems[2]}.json.1.tmp").write_text("half")  # a terminated worker's
+    results = [None, None, None, ("summary", None)]  # only run 3 came back
+    message = grid._interrupted(configs, results, str(tmp_path), start_ns)
+    assert message.startswith(f"2 of 4 runs had finished and were kept in {tmp_path}")
+    assert not list(tmp_path.glob(".*.tmp"))

@@ -355,11 +355,11 @@ def _open_loop(args: argparse.Namespace) -> int:
     runs = ideal_runs(args.operators, args.track, args.seed, jobs=args.jobs,
                       scheduler=args.scheduler)
     # One study per replica of the learned predictors (the first also has the others).
-    studies = []
-    for r in sorted(set(replica_numbers(cases))):
-        chosen = [c for c, k in zip(cases, replica_numbers(cases), strict=True) if k == r]
-        studies.append(open_loop_study(runs, {c.predictor: factory(c) for c in chosen}, spec,
-                                       args.seed))
+    by_replica: dict[int, list] = {}
+    for case, r in zip(cases, replica_numbers(cases), strict=True):
+        by_replica.setdefault(r, []).append(case)
+    studies = [open_loop_study(runs, {c.predictor: factory(c) for c in chosen}, spec, args.seed)
+               for chosen in by_replica.values()]
     table = pool_replicas([s.table for s in studies])
 
     out = args.out

@@ -157,13 +157,14 @@ def recovery_table(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
-def _case_values(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Sequence[dict],
-                 metric: str) -> dict[tuple[str, str], np.ndarray]:
+def _case_values(runs: Sequence[tuple[Case, EpisodeConfig]], replicas: Sequence[int],
+                 summaries: Sequence[dict], metric: str) -> dict[tuple[str, str], np.ndarray]:
     """Per (operator, label): ``metric`` of each run, shape (replicas, seeds); NaN for the
     completion time of a run that did not finish (as :func:`closed_loop_table` leaves it out).
+    ``replicas``: each run's replica number (:func:`_run_replicas`).
     """
     cells: dict[tuple[str, str], dict[int, list[float]]] = {}
-    for (case, c), r, s in zip(runs, _run_replicas(runs), summaries, strict=True):
+    for (case, c), r, s in zip(runs, replicas, summaries, strict=True):
         value = s[metric] if metric != "completion_time_s" or s["finished"] else np.nan
         cells.setdefault((c.operator, case.label), {}).setdefault(r, []).append(float(value))
     return {k: np.array(list(v.values())) for k, v in cells.items()}
@@ -197,8 +198,9 @@ def recovery_intervals(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Se
     ops = list(dict.fromkeys(c.operator for _, c in runs))
     labels = [k for k in dict.fromkeys(case.label for case, _ in runs) if k.startswith("predicted")]
     q = ((1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0)
+    replicas = _run_replicas(runs)
     for m, metric in enumerate(RECOVERY_METRICS):
-        values = _case_values(runs, summaries, metric)
+        values = _case_values(runs, replicas, summaries, metric)
         boot = {k: _resampled_means(v, draws, seed=10 * m + n)
                 for n, (k, v) in enumerate(values.items())}
         for label in labels:

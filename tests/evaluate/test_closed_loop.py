@@ -79,11 +79,14 @@ def test_recovered_share_by_hand():
 def test_recovery_table_per_operator_and_mean():
     rows = []
     for op, (ideal, delayed, pred) in {"1": (10.0, 20.0, 17.0), "2": (1.0, 3.0, 1.5)}.items():
-        for case, level in (("ideal", ideal), ("delayed", delayed), ("predicted-conv", pred)):
+        for case, level in (("ideal", ideal), ("delayed", delayed), ("predicted-conv", pred),
+                            ("oracle", ideal)):
             rows.append({"operator": op, "case": case, **{m: level for m in METRICS}})
     table = recovery_table(rows)
     assert [(r["operator"], r["case"]) for r in table] == [
-        ("1", "predicted-conv"), ("2", "predicted-conv"), ("mean", "predicted-conv")]
+        ("1", "predicted-conv"), ("2", "predicted-conv"), ("mean", "predicted-conv"),
+        ("1", "oracle"), ("2", "oracle"), ("mean", "oracle")]
+    assert table[-1]["Omega_x_mv"] == pytest.approx(1.0)
     assert table[0]["Omega_x_mv"] == pytest.approx(0.3)
     assert table[1]["Gamma_f_ew"] == pytest.approx(0.75)
     assert table[2]["completion_time_s"] == pytest.approx((0.3 + 0.75) / 2)

@@ -82,18 +82,22 @@ def test_packaged_protocol_is_held_out_of_training():
 def test_protocol_end_to_end_writes_its_tables(tmp_path):
     spec = GeneralisationSpec(operators=["4"], random_operators=1, tracks=["D"],
                               delays=["1.25"], seeds=[0, 1], max_time_s=40.0, bootstrap=100)
-    # Two cases of one label: replicas (as two training seeds' models would be), pooled.
-    result = run_generalisation(spec, [Case("predicted", "conv")] * 2, tmp_path, jobs=1)
-    assert [r["metric"] for r in result.rows] == ["Omega_x_mv", "Omega_x_mw", "Gamma_f_ev",
-                                                  "Gamma_f_ew", "completion_time_s"]
+    # Two cases of one label: replicas (as two training seeds' models would be), pooled; and
+    # the oracle, the bound of any predictor.
+    cases = [Case("predicted", "conv")] * 2 + [Case("oracle")]
+    result = run_generalisation(spec, cases, tmp_path, jobs=1)
+    metrics = ["Omega_x_mv", "Omega_x_mw", "Gamma_f_ev", "Gamma_f_ew", "completion_time_s"]
+    assert [(r["case"], r["metric"]) for r in result.rows] == [
+        (case, m) for case in ("predicted-conv", "oracle") for m in metrics]
     assert all(r["cells"] == 2 for r in result.rows)  # 2 operators x 1 track x 1 delay
-    assert all(r["runs_per_cell"] == 4 for r in result.rows)  # 2 replicas x 2 seeds
+    assert [r["runs_per_cell"] for r in result.rows] == [4] * 5 + [2] * 5  # replicas x seeds
     for name in ("summary.csv", "summary.md", "cells.csv", "runs.csv", "generalisation.png",
                  "operators/random1.toml"):
         assert (tmp_path / name).is_file(), name
     runs = (tmp_path / "runs.csv").read_text().splitlines()
-    # header + operators x seeds x (ideal, delayed, conv replica 0, conv replica 1)
-    assert len(runs) == 1 + 2 * 2 * 4
+    # header + operators x seeds x (ideal, delayed, conv replica 0, conv replica 1, oracle)
+    assert len(runs) == 1 + 2 * 2 * 5
+    assert sum(line.startswith("oracle,0,D,") for line in runs) == 2 * 2
     assert sum(",1,D," in line for line in runs) == 2 * 2  # replica 1's runs
 
 

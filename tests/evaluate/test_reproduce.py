@@ -77,6 +77,8 @@ def test_report_has_every_table_and_figure(first_run):
         assert title in md
     # the shares' means with intervals: one row per predicted case, "share [low, high]"
     assert re.search(r"\| predicted-conv \| -?\d+\.\d\d \[-?\d+\.\d\d, -?\d+\.\d\d\]", md), md
+    # the bound of any predictor beside them: Table IV's shares and the held-out protocol
+    assert "| ours, oracle |" in md and "| oracle | completion_time_s |" in md
     assert (out / "report.html").read_text().startswith("<!doctype html>")
     for name in ("table2.csv", "table3.csv", "closed_loop_table.csv", "recovered_share.csv",
                  "held_out.csv"):

@@ -146,3 +146,28 @@ def test_trace_036_outage_stops_the_rover_and_it_resumes():
     assert np.all(log["u_sv"][held] == 0) and np.all(log["u_sw"][held] == 0)
     assert np.abs(log["v_s"][start + 20:end]).max() < 2e-3
     assert np.abs(log["u_sv"][end:end + 30]).max() > 0.01  # drives again
+
+
+def test_the_oracle_without_delay_is_the_ideal_run():
+    """The oracle's substitution takes the values the links would carry with no delay."""
+    common = dict(track="A", operator="1", seed=3, max_time_s=20.0)
+    ideal = run_episode(EpisodeConfig.make(None, case="ideal", **common)).log
+    oracle = run_episode(EpisodeConfig.make(None, case="oracle", **common)).log
+    assert ideal.keys() == oracle.keys()
+    for name in ideal:
+        np.testing.assert_array_equal(oracle[name], ideal[name], err_msg=name)
+
+
+def test_the_oracle_uses_the_senders_values_and_keeps_the_view_delayed():
+    common = dict(track="A", operator="1", seed=3, max_time_s=30.0, delay=parse_delay("1.25"))
+    oracle = run_episode(EpisodeConfig.make(case="oracle", **common)).log
+    delayed = run_episode(EpisodeConfig.make(case="delayed", **common)).log
+    for v in ("x_mv", "x_mw", "f_ev", "f_ew"):
+        np.testing.assert_array_equal(oracle[f"{v}_used"], oracle[v], err_msg=v)
+        # the link itself still delays them: what arrived is 1.25 s (13 ticks) old at the rover
+        assert not np.allclose(oracle[f"{v}_rx"][20:], oracle[v][20:])
+    assert np.all(oracle["x_m_age_s"] == 0.0)  # fresh commands: the watchdog never stops it
+    # The operator still sees a screen 1.25 s old: its perceived latency is at least that,
+    # and it drives faster than with the whole loop delayed.
+    assert np.nanmin(oracle["perceived_latency_s"][20:]) >= 1.25
+    assert oracle["z_m"][-1] > delayed["z_m"][-1]

@@ -37,14 +37,21 @@ def _add_models(parser: argparse.ArgumentParser) -> None:
                         "folder, pooled, and the intervals cover training too")
 
 
-def _predicted_cases(predictors: list[str], models: list[Path] | None) -> list:
+def _add_oracle(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--oracle", action="store_true",
+                        help="also run the oracle case: the coupling variables undelayed, the "
+                        "view still delayed (the bound of any predictor)")
+
+
+def _predicted_cases(predictors: list[str], models: list[Path] | None,
+                     oracle: bool = False) -> list:
     """A predicted case per predictor, a learned one once per models folder (its replicas share
-    the label and are pooled)."""
+    the label and are pooled); then the oracle case if asked for."""
     from delaycomp.evaluate.closed_loop import Case
 
     options = [predictor_options(predictors, m, "--predictors") for m in models or [None]]
     return [Case("predicted", p, opts[p]) for p in predictors
-            for k, opts in enumerate(options) if k == 0 or opts[p]]
+            for k, opts in enumerate(options) if k == 0 or opts[p]] + [Case("oracle")] * oracle
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -86,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--predictors", type=names, default=["conv"],
                    help="predictors of the predicted case (each is a case of its own)")
     _add_models(c)
+    _add_oracle(c)
     c.add_argument("--seeds", type=seeds, default=[0, 1, 2], help="0,1,2 or 0-4")
     c.add_argument("--jobs", type=jobs, default=None)
     c.add_argument("--out", type=Path, default=Path("runs/closed_loop"))
@@ -117,6 +125,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--predictors", type=names, default=["conv", "conv-paper"],
                    help="predictors to judge (each is a case of its own)")
     _add_models(g)
+    _add_oracle(g)
     g.add_argument("--spec", default="generalisation",
                    help="protocol: packaged name or TOML file (default generalisation)")
     g.add_argument("--rtt-dir", type=Path, default=Path("../shared/data/rtt"),
@@ -271,7 +280,8 @@ def _closed_loop(args: argparse.Namespace) -> int:
     spec = parse_delay(args.delay)
     if spec.kind == "none":
         raise ConfigError("--delay: the closed-loop study compares against a delay; got 'none'")
-    cases = [Case("ideal"), Case("delayed"), *_predicted_cases(args.predictors, args.models)]
+    cases = [Case("ideal"), Case("delayed"),
+             *_predicted_cases(args.predictors, args.models, args.oracle)]
     report = closed_loop_report(args.operators, args.track, cases, spec, args.seeds,
                                 jobs=args.jobs, out_dir=args.out, scheduler=args.scheduler)
     _write_json(args.out / "config.json", {
@@ -292,7 +302,7 @@ def _generalisation(args: argparse.Namespace) -> int:
     if any("{rtt}" in d for d in spec.delays) and not args.rtt_dir.is_dir():
         raise ConfigError(f"--rtt-dir {args.rtt_dir}: no such folder; the protocol's trace "
                           "delays need the round-trip traces (e.g. ../shared/data/rtt)")
-    cases = _predicted_cases(args.predictors, args.models)
+    cases = _predicted_cases(args.predictors, args.models, args.oracle)
     result = run_generalisation(spec, cases, args.out, rtt_dir=args.rtt_dir, jobs=args.jobs,
                                 scheduler=args.scheduler)
     _write_json(args.out / "config.json", {

@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--track", type=names, default=["C"], help="A, B, C or track TOML paths")
     p.add_argument("--operator", type=names, default=["1"], help="1-5 or profile TOML paths")
     p.add_argument("--case", type=names, default=["ideal"],
-                   help="ideal, delayed, predicted (default ideal)")
+                   help="ideal, delayed, predicted, oracle (the coupling variables undelayed, "
+                   "the view delayed: the bound of any predictor) (default ideal)")
     p.add_argument("--delay", type=delays, default=None,
                    help="one-way delay of each link for the delayed and predicted cases "
                         "(default 1.25; the ideal case always runs without delay)")
@@ -48,7 +49,7 @@ def _configs(args: argparse.Namespace):
     from delaycomp.sim.channel import parse_delay
     from delaycomp.sim.episode import EpisodeConfig
 
-    valid_cases = {"ideal", "delayed", "predicted"}
+    valid_cases = {"ideal", "delayed", "predicted", "oracle"}
     for c in args.case:
         if c not in valid_cases:
             raise ConfigError(f"--case: unknown case {c!r}; expected one of "

@@ -1,10 +1,11 @@
 """The closed-loop case study (paper Case Study 2, Table IV, Fig 14) and the delay sweep.
 
 Each operator drives a track in every case (ideal, delayed, predicted with one or more
-predictors) over several seeds; the table gives per operator and case the paper's Omega and
-Gamma per coupling variable (L2 norms over the run), their RMS versions, and the completion
-time, averaged over seeds. :func:`recovered_share` gives the share of the delay-induced loss
-that prediction wins back: ``(delayed - predicted) / (delayed - ideal)``.
+predictors, optionally the oracle: the bound of any predictor) over several seeds; the table
+gives per operator and case the paper's Omega and Gamma per coupling variable (L2 norms over
+the run), their RMS versions, and the completion time, averaged over seeds.
+:func:`recovered_share` gives the share of the delay-induced loss that prediction wins back:
+``(delayed - predicted) / (delayed - ideal)``.
 
 A learned predictor may run once per trained replica (the same network trained with several
 seeds: cases that share a label); its rows pool every replica's runs. :func:`recovery_intervals`
@@ -33,10 +34,10 @@ from delaycomp.evaluate.tables import markdown_table, write_csv
 from delaycomp.sim.channel import DelaySpec
 from delaycomp.sim.episode import EpisodeConfig
 
-__all__ = ["METRICS", "Case", "ClosedLoopReport", "replica_numbers", "closed_loop_configs",
-           "closed_loop_table", "recovered_share", "recovery_table", "recovery_intervals",
-           "interval_cells", "run_stem", "closed_loop_report", "delay_sweep", "sweep_summary",
-           "plot_completion_times", "plot_sweep"]
+__all__ = ["METRICS", "Case", "ClosedLoopReport", "compensated", "replica_numbers",
+           "closed_loop_configs", "closed_loop_table", "recovered_share", "recovery_table",
+           "recovery_intervals", "interval_cells", "run_stem", "closed_loop_report",
+           "delay_sweep", "sweep_summary", "plot_completion_times", "plot_sweep"]
 
 METRICS = ("Omega_x_mv", "Omega_x_mw", "Gamma_f_ev", "Gamma_f_ew",
            "Omega_rms_x_mv", "Omega_rms_x_mw", "Gamma_rms_f_ev", "Gamma_rms_f_ew",
@@ -45,7 +46,9 @@ METRICS = ("Omega_x_mv", "Omega_x_mw", "Gamma_f_ev", "Gamma_f_ew",
 @dataclass(frozen=True)
 class Case:
     """A case of the study: ``Case("ideal")``, ``Case("delayed")``,
-    ``Case("predicted", "pilstm", options={"models": DIR}, label="predicted-pilstm")``."""
+    ``Case("predicted", "pilstm", options={"models": DIR}, label="predicted-pilstm")``,
+    ``Case("oracle")`` (the coupling variables undelayed, the view delayed: the bound of any
+    predictor)."""
 
     case: str
     predictor: str | None = None
@@ -53,13 +56,20 @@ class Case:
     label: str = ""
 
     def __post_init__(self) -> None:
-        if self.case not in ("ideal", "delayed", "predicted"):
-            raise ValueError(f"unknown case {self.case!r}; expected ideal, delayed, predicted")
+        if self.case not in ("ideal", "delayed", "predicted", "oracle"):
+            raise ValueError(f"unknown case {self.case!r}; expected ideal, delayed, predicted, "
+                             "oracle")
         if (self.case == "predicted") != (self.predictor is not None):
             raise ValueError("a predictor is given for, and only for, the predicted case")
         if not self.label:
             object.__setattr__(self, "label", self.case if self.predictor is None
                                else f"{self.case}-{self.predictor}")
+
+
+def compensated(label: str) -> bool:
+    """Whether the case labelled ``label`` is judged against ideal and delayed: a predicted case
+    or the oracle (the bound of any predictor)."""
+    return label.startswith("predicted") or label == "oracle"
 
 
 def replica_numbers(cases: Sequence[Case]) -> list[int]:
@@ -135,8 +145,7 @@ def recovery_table(rows: Sequence[dict]) -> list[dict]:
     plus the mean over operators (the paper: 53 % for Omega and Gamma, 41 % for time)."""
     by = {(r["operator"], r["case"]): r for r in rows}
     out = []
-    predicted = [c for c in dict.fromkeys(r["case"] for r in rows) if c.startswith("predicted")]
-    for case in predicted:
+    for case in [c for c in dict.fromkeys(r["case"] for r in rows) if compensated(c)]:
         per_op = []
         for op in dict.fromkeys(r["operator"] for r in rows):
             ideal, delayed, pred = by.get((op, "ideal")), by.get((op, "delayed")), by.get(
@@ -196,7 +205,7 @@ def recovery_intervals(runs: Sequence[tuple[Case, EpisodeConfig]], summaries: Se
     share with a wide interval; its harm flag is what reads cleanly."""
     out = []
     ops = list(dict.fromkeys(c.operator for _, c in runs))
-    labels = [k for k in dict.fromkeys(case.label for case, _ in runs) if k.startswith("predicted")]
+    labels = [k for k in dict.fromkeys(case.label for case, _ in runs) if compensated(k)]
     q = ((1.0 - confidence) / 2.0, (1.0 + confidence) / 2.0)
     replicas = _run_replicas(runs)
     for m, metric in enumerate(RECOVERY_METRICS):

@@ -31,7 +31,7 @@ from delaycomp.evaluate.artefacts import (
     TrackMaps,
     TunedProfile,
 )
-from delaycomp.evaluate.closed_loop import interval_cells, recovered_share
+from delaycomp.evaluate.closed_loop import compensated, interval_cells, recovered_share
 from delaycomp.evaluate.tables import write_csv
 from delaycomp.provenance import versions
 from delaycomp.signals import COUPLING_VARIABLES
@@ -249,7 +249,7 @@ def _table4(doc: _Doc, closed: ClosedLoopResult, prof: Any, paper: dict, out: Pa
              "(delayed - ideal)")
     metrics = (*TABLE4_METRICS, "completion_time_s")
     share_rows, csv_rows = [], []
-    for case in [c for c in cases if c.startswith("predicted")]:
+    for case in [c for c in cases if compensated(c)]:
         shares = {m: [recovered_share(by[(op, "ideal")][m], by[(op, "delayed")][m],
                                       by[(op, case)][m]) for op in prof.operators]
                   for m in metrics}
@@ -274,7 +274,7 @@ def _table4(doc: _Doc, closed: ClosedLoopResult, prof: Any, paper: dict, out: Pa
     doc.p(f"Completion time, operator {op1}: ideal {by[(op1, 'ideal')]['completion_time_s']:.0f}"
           f" s, delayed {by[(op1, 'delayed')]['completion_time_s']:.0f} s, "
           + ", ".join(f"{c} {by[(op1, c)]['completion_time_s']:.0f} s" for c in cases
-                      if c.startswith("predicted"))
+                      if compensated(c))
           + f" (paper: ideal {ct[0]:.0f} s, delayed {ct[1]:.0f} s, predicted {ct[2]:.0f} s).")
 
 
@@ -284,7 +284,9 @@ def _held_out(doc: _Doc, held_out: HeldOutResult, spec_name: str, out: Path) -> 
     doc.p("Pooled recovered share 1 - sum((p - i)/i) / sum((d - i)/i) over every condition "
           "and seed, with its 95 % bootstrap interval over seeds; harm cells: conditions where "
           "prediction is worse than no prediction beyond seed noise. `conv` has the gains "
-          "tuned on the training operators (`delaycomp tune-conv`), `conv-paper` the paper's.")
+          "tuned on the training operators (`delaycomp tune-conv`), `conv-paper` the paper's; "
+          "`oracle` uses the coupling variables undelayed while the view stays delayed: the "
+          "bound of any predictor of them.")
     if held_out.note:
         doc.p(held_out.note)
     doc.table(["case", "metric", "recovered (%)", "95 % interval (%)", "harm cells"],

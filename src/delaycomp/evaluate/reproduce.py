@@ -415,7 +415,7 @@ class Pipeline:
         def build(folder: Path) -> ClosedLoopResult:
             cases = [Case("ideal"), Case("delayed"), Case("predicted", "conv"),
                      Case("predicted", "conv-paper")]
-            cases += self._learned_cases(learned)
+            cases += [*self._learned_cases(learned), Case("oracle")]
             report = closed_loop_report(
                 self.profile.operators, self.profile.closed_loop_track, cases,
                 parse_delay(self.profile.closed_loop_delay), self.profile.closed_loop_seeds,
@@ -432,8 +432,8 @@ class Pipeline:
 
     def generalisation(self) -> HeldOutResult:
         """The held-out protocol (:mod:`delaycomp.evaluate.generalisation`) for conv,
-        conv-paper and the closed-loop models; trace delays are left out, and the report says
-        so, when the trace folder is missing."""
+        conv-paper, the closed-loop models and the oracle (their bound); trace delays are left
+        out, and the report says so, when the trace folder is missing."""
         from delaycomp.evaluate.closed_loop import Case
         from delaycomp.evaluate.generalisation import (
             load_generalisation_spec,
@@ -452,7 +452,7 @@ class Pipeline:
 
         def build(folder: Path) -> HeldOutResult:
             cases = [Case("predicted", "conv"), Case("predicted", "conv-paper")]
-            cases += self._learned_cases(learned)
+            cases += [*self._learned_cases(learned), Case("oracle")]
             result = run_generalisation(spec, cases, folder, rtt_dir=rtt, jobs=self.jobs,
                                         scheduler=self.scheduler)
             return HeldOutResult(result.rows, FigureFile(result.figure, {"kind": "held-out"}),

@@ -305,7 +305,7 @@ class RoverRuntime(_Runtime):
         self._take_request(t)
         z, d = self.loop.track.project(record["x_m"], record["y_m"], self._z_hint)
         self._z_hint = z
-        record.update(side.act(t, self.predict(t)), z_m=z, d_m=d, k=k,
+        record.update(side.act(t, self.predict(t), side.link_end.age_s(t)), z_m=z, d_m=d, k=k,
                       predictor=self.live.active)
         self.log("/rover/tick", record)
         self.extra["watchdog_stops"] = side.watchdog.n_stops

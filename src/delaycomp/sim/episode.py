@@ -9,7 +9,9 @@ and records every tick, and :func:`drive` runs it to the end.
 registry and the run's metrics.
 
 Cases: ``ideal`` (no delay), ``delayed`` (delay, zero-order hold of what arrived),
-``predicted`` (delay, a registered predictor on each coupling variable).
+``predicted`` (delay, a registered predictor on each coupling variable), ``oracle`` (delay, but
+every coupling variable used as the other side holds it at that tick: the bound of any
+predictor, with the view still delayed; :class:`~delaycomp.sim.loop.TeleopLoop`).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ class EpisodeConfig(StrictModel):
 
     track: str = "C"
     operator: str = "1"
-    case: Literal["ideal", "delayed", "predicted"] = "ideal"
+    case: Literal["ideal", "delayed", "predicted", "oracle"] = "ideal"
     forward_delay: DelaySpec = DelaySpec()
     backward_delay: DelaySpec = DelaySpec()
     predictor: str = "conv"
@@ -110,7 +112,7 @@ def build_loop(config: EpisodeConfig, predictors: Mapping[str, Any] | None, *,
     rover_side = RoverSide(rover, LinkEnd(FORWARD_VARIABLES, predictors), ctrl.k_s,
                            ctrl.filter_cutoff_hz, dt, watchdog)
     loop = TeleopLoop(station=station, rover_side=rover_side, forward=forward,
-                      backward=backward, track=track, dt_s=dt)
+                      backward=backward, track=track, dt_s=dt, oracle=config.case == "oracle")
     return loop, operator
 
 

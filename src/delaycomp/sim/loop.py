@@ -27,6 +27,11 @@ with one batched predictor call between each pair.
 
 Predictors are plain objects with ``reset()`` and ``step(now_s, sample) -> float`` (the contract
 of :mod:`delaycomp.predict.base`); this module takes them ready-made and imports no predictor.
+
+A loop made with ``oracle=True`` is the bound of every such predictor: the controllers use the
+coupling variables the other side holds at that very tick (``x_m`` at the rover, ``f_e`` at the
+station, as if each link had no delay for them), while the pose and view still travel the
+backward link with its delay. Not a compensator anyone can build; what one at best achieves.
 """
 
 from __future__ import annotations
@@ -84,13 +89,17 @@ class TeleopLoop:
         ground truth a study scores, which no side of the loop uses).
     dt_s : float
         Tick length (0.1 s at 10 Hz).
+    oracle : bool
+        Use the sender's current coupling variables in place of the estimates handed in (the
+        bound of any predictor; the view stays delayed). The rover's watchdog then sees fresh
+        commands.
     """
 
     def __init__(self, *, station: StationSide, rover_side: RoverSide, forward: Transport,
-                 backward: Transport, track: Track, dt_s: float) -> None:
+                 backward: Transport, track: Track, dt_s: float, oracle: bool = False) -> None:
         self.station, self.rover_side = station, rover_side
         self.forward, self.backward = forward, backward
-        self.track, self.dt_s = track, dt_s
+        self.track, self.dt_s, self.oracle = track, dt_s, oracle
 
     # --- episode ----------------------------------------------------------------------------
     def reset(self, start_z_m: float | None = None) -> Observation:
@@ -136,6 +145,8 @@ class TeleopLoop:
     def observe_end(self, f_used: Sequence[float]) -> Observation:
         """The station's feedback from the backward estimates; ``x_m`` sent forward."""
         t = self.t_s
+        if self.oracle:
+            f_used = (self._tick["f_ev"], self._tick["f_ew"])
         obs, payload, fields = self.station.feedback(t, f_used)
         self.forward.send(t, payload)
         self._tick.update(fields)
@@ -153,6 +164,10 @@ class TeleopLoop:
         tick = self._tick
         z, d = self.track.project(tick["x_m"], tick["y_m"], self._z_hint)
         self._z_hint = z
-        tick.update(self.rover_side.act(self.t_s, x_used), z_m=z, d_m=d)
+        if self.oracle:
+            x_used, age_s = (tick["x_mv"], tick["x_mw"]), 0.0
+        else:
+            age_s = self.rover_side.link_end.age_s(self.t_s)
+        tick.update(self.rover_side.act(self.t_s, x_used, age_s), z_m=z, d_m=d)
         self.k += 1
         return tick

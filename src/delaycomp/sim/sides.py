@@ -262,16 +262,17 @@ class RoverSide:
         """Take in what arrived over the forward link by ``t_s``."""
         self.link_end.receive(t_s, packets)
 
-    def act(self, t_s: float, x_used: Sequence[float]) -> dict[str, float | np.ndarray]:
-        """Slave input from the forward estimates (eq 9/9'), clipped, through the watchdog;
-        one rover step. Returns the logged fields (state before the step)."""
+    def act(self, t_s: float, x_used: Sequence[float],
+            age_s: float) -> dict[str, float | np.ndarray]:
+        """Slave input from the forward estimates (eq 9/9'), clipped, through the watchdog
+        given the commands' age ``age_s`` (s); one rover step. Returns the logged fields (state
+        before the step)."""
         rover = self.rover
         u_s = rover.saturate(slave_input(self.k_s, x_used[0]), slave_input(self.k_s, x_used[1]))
-        age = self.link_end.age_s(t_s)
-        u_s = self.u_s = self.watchdog(age, u_s)
+        u_s = self.u_s = self.watchdog(age_s, u_s)
         rx = self.link_end.received()
         fields = {"x_mv_rx": rx[0], "x_mw_rx": rx[1], "x_mv_used": x_used[0],
-                  "x_mw_used": x_used[1], "x_m_age_s": age, "u_sv": u_s[0], "u_sw": u_s[1],
+                  "x_mw_used": x_used[1], "x_m_age_s": age_s, "u_sv": u_s[0], "u_sw": u_s[1],
                   "v_s": rover.v_s, "w_s": rover.w_s, "watchdog": float(self.watchdog.active),
                   "wheel_omega": rover.omega.copy(), "wheel_contact": rover.wheel_out.copy()}
         rover.step(u_s[0], u_s[1], self.dt_s)

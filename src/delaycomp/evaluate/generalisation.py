@@ -341,8 +341,8 @@ def plot_generalisation(rows: Sequence[dict], path: str | Path) -> Path:
                         for s, r in zip(share, mine, strict=True)]).T
         ax.bar(x, share, width, yerr=err, capsize=3, label=case)
         for xi, si, r in zip(x, share, mine, strict=True):
-            ax.annotate(str(r["harm_cells"]), (xi, min(max(si, 0), 100) + 4), ha="center",
-                        fontsize=7)
+            top = max(si, 100 * r["ci_high"], 0)  # above the interval's bar
+            ax.annotate(str(r["harm_cells"]), (xi, min(top, 100) + 3), ha="center", fontsize=7)
             if si < _FLOOR_PCT:  # off the scale: its value at the bottom
                 ax.annotate(f"{si:.0f}", (xi, _FLOOR_PCT + 4), ha="center", fontsize=6,
                             rotation=90)

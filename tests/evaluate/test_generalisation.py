@@ -1,5 +1,7 @@
 """The held-out protocol: its metric by hand, harm cells, intervals, drawn operators, files."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -106,3 +108,27 @@ def test_missing_trace_folder_is_one_clear_line(tmp_path, capsys):
                  "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert "--rtt-dir" in err and "no such folder" in err and len(err.splitlines()) == 1
+
+
+def test_broad_training_data_stay_off_the_held_out_protocol(monkeypatch):
+    """docs/broad_dataset_spec.toml: drawn training profiles, none of the protocol's runs."""
+    from delaycomp.config import load_toml
+    from delaycomp.data.datasets import DatasetSpec
+
+    def behaviour(profile):  # a profile's parameters, without its name and description
+        return tuple(sorted(profile.model_dump(exclude={"name", "description"}).items()))
+
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(root)  # its profile paths are relative to the repository root
+    data = load_toml(root / "docs" / "broad_dataset_spec.toml", DatasetSpec)
+    protocol = load_generalisation_spec()
+    held_out = [load_operator(o) for o in protocol.operators] + sample_operator_profiles(
+        protocol.random_operators, protocol.random_seed, protocol.widen)
+    used = {behaviour(load_operator(s.operator)) for s in data.train}
+    assert not used & {behaviour(p) for p in held_out}  # no held-out or protocol-drawn one
+    assert {s.track for s in data.train} == {"B", "C"}  # the training tracks only
+    # the paper's three training operators and the four profiles drawn with seed 101
+    expected = [load_operator(k) for k in (1, 2, 3)] + sample_operator_profiles(
+        4, 101, protocol.widen)
+    assert used == {behaviour(p) for p in expected}
+    assert sum(s.duration_s for s in data.train) == 1500.0

@@ -47,13 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _configs(args: argparse.Namespace):
     from delaycomp.sim.channel import parse_delay
-    from delaycomp.sim.episode import EpisodeConfig
+    from delaycomp.sim.episode import CASES, EpisodeConfig
 
-    valid_cases = {"ideal", "delayed", "predicted", "oracle"}
     for c in args.case:
-        if c not in valid_cases:
-            raise ConfigError(f"--case: unknown case {c!r}; expected one of "
-                              f"{sorted(valid_cases)}")
+        if c not in CASES:
+            raise ConfigError(f"--case: unknown case {c!r}; expected one of {sorted(CASES)}")
     specs = [parse_delay(d) for d in args.delay or ["1.25"]]
     options = (predictor_options(args.predictor, args.models) if "predicted" in args.case
                else {})

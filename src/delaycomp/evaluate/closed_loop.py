@@ -32,7 +32,7 @@ from delaycomp.evaluate.grid import run_grid
 from delaycomp.evaluate.intervals import bootstrap_indices
 from delaycomp.evaluate.tables import markdown_table, write_csv
 from delaycomp.sim.channel import DelaySpec
-from delaycomp.sim.episode import EpisodeConfig
+from delaycomp.sim.episode import CASES, EpisodeConfig
 
 __all__ = ["METRICS", "Case", "ClosedLoopReport", "compensated", "replica_numbers",
            "closed_loop_configs", "closed_loop_table", "recovered_share", "recovery_table",
@@ -56,9 +56,8 @@ class Case:
     label: str = ""
 
     def __post_init__(self) -> None:
-        if self.case not in ("ideal", "delayed", "predicted", "oracle"):
-            raise ValueError(f"unknown case {self.case!r}; expected ideal, delayed, predicted, "
-                             "oracle")
+        if self.case not in CASES:
+            raise ValueError(f"unknown case {self.case!r}; expected {', '.join(CASES)}")
         if (self.case == "predicted") != (self.predictor is not None):
             raise ValueError("a predictor is given for, and only for, the predicted case")
         if not self.label:

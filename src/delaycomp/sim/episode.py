@@ -17,7 +17,7 @@ predictor, with the view still delayed; :class:`~delaycomp.sim.loop.TeleopLoop`)
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -36,8 +36,8 @@ from delaycomp.sim.termination import Finished, TimeLimit, Trapped, check_rules,
 from delaycomp.sim.terrain import TerrainTable
 from delaycomp.sim.tracks import Track, load_track
 
-__all__ = ["EpisodeConfig", "LOG_FIELDS", "build_loop", "termination_rules", "OperatorRun",
-           "drive"]
+__all__ = ["CaseName", "CASES", "EpisodeConfig", "LOG_FIELDS", "build_loop", "termination_rules",
+           "OperatorRun", "drive"]
 
 #: Scalar log columns of a run with the simulated operator: the loop's tick fields,
 #: ``waiting`` (1 while the operator waits in move-and-wait) and ``perceived_latency_s`` (the
@@ -45,12 +45,17 @@ __all__ = ["EpisodeConfig", "LOG_FIELDS", "build_loop", "termination_rules", "Op
 LOG_FIELDS = (*TICK_FIELDS, "waiting", "perceived_latency_s")
 
 
+#: The cases a run can be (module docstring).
+CaseName = Literal["ideal", "delayed", "predicted", "oracle"]
+CASES: tuple[str, ...] = get_args(CaseName)
+
+
 class EpisodeConfig(StrictModel):
     """Everything that defines one run (all of it is written next to the results)."""
 
     track: str = "C"
     operator: str = "1"
-    case: Literal["ideal", "delayed", "predicted", "oracle"] = "ideal"
+    case: CaseName = "ideal"
     forward_delay: DelaySpec = DelaySpec()
     backward_delay: DelaySpec = DelaySpec()
     predictor: str = "conv"

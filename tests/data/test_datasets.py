@@ -49,6 +49,21 @@ def test_default_protocol_is_the_papers():
     assert roles == ["train", "train", "train", "test1", "test2", "test3"]
 
 
+def test_shipped_from_rest_spec_is_the_default_protocol_from_the_start():
+    """docs/from_rest_dataset_spec.toml: the default protocol, its 3 s slices from t = 0."""
+    from pathlib import Path
+
+    from delaycomp.config import load_toml
+
+    root = Path(__file__).resolve().parents[2]
+    spec = load_toml(root / "docs" / "from_rest_dataset_spec.toml", DatasetSpec)
+    default = DatasetSpec()
+    assert spec.tests == default.tests and spec.validation_fraction == 0.3
+    assert [s.model_copy(update={"start_s": 3.0}) if s.start_s == 0.0 else s
+            for s in spec.train] == list(default.train)
+    assert [s.start_s for s in spec.train] == [0.0, 60.0, 0.0]
+
+
 def test_split_is_70_30_in_time_order_per_run(dataset):
     assert dataset.manifest["split"] == {"train": 280, "val": 120, "test1": 100}
     for src in (0, 1):
@@ -94,6 +109,54 @@ def test_windows_stay_in_one_run_and_one_segment(dataset):
         assert w.target[i] == rows["x"][rows["source"] == src][first + 50]
     val = dataset.windows("x_mv", "val", window=50, horizon=1)
     assert len(val) == 2 * (60 - 50) and val.t_s.min() >= 17.0 + 5.0 - 1e-9
+
+
+def _from_start_dataset(link_delay=None, seed=0):
+    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=0.0, duration_s=20.0,
+                                         link_delay=link_delay),
+                              SourceSpec(operator="2", track="B", start_s=3.0, duration_s=20.0)),
+                       tests=())
+    return build_dataset(spec, synthetic_logs(spec), "1.25", seed=seed)
+
+
+def test_a_run_from_rest_is_led_by_zero_rows():
+    dataset = _from_start_dataset()
+    w = dataset.windows("x_mv", "train", window=50, horizon=0)
+    rows = dataset.rows("x_mv", "train")
+    feats = np.stack([rows[n] for n in FEATURE_NAMES], axis=-1)[rows["source"] == 0]
+    rest = w.source == 0
+    # Run 0 starts at t = 0: its windows end at every tick from the first arrival (tick 13: the
+    # sample sent at 0 s arrives at 1.25 s) to its last training tick (139); run 1 as before.
+    np.testing.assert_allclose(w.t_s[rest], 0.1 * np.arange(DELAY_TICKS, 140), atol=1e-9)
+    assert (~rest).sum() == 140 - 49
+    np.testing.assert_array_equal(w.target[rest], rows["x"][rows["source"] == 0][DELAY_TICKS:])
+    # The window ending at the first arrival: 49 rows of zeros (13 ticks before it and 36 in
+    # front of the run), then the arrival's features (x, x_p = x, 0, 0).
+    first = w.features[rest][0]
+    np.testing.assert_array_equal(first[:-1], 0.0)
+    x0 = rows["x_delayed"][rows["source"] == 0][DELAY_TICKS]
+    np.testing.assert_array_equal(first[-1], [x0, x0, 0.0, 0.0])
+    # Window k ends k ticks later: its rows are the run's ticks k - 36 .. k + 13, zeros in front.
+    k = 30
+    np.testing.assert_array_equal(w.features[rest][k][36 - k:], feats[:k + DELAY_TICKS + 1])
+    np.testing.assert_array_equal(w.features[rest][k][:36 - k], 0.0)
+    # Flagged as from rest while they begin before the first arrival: the first 49 windows.
+    np.testing.assert_array_equal(w.from_rest, rest & (w.t_s < 0.1 * (DELAY_TICKS + 49) - 1e-9))
+    # A validation segment starts mid-run: no zero rows.
+    assert not dataset.windows("x_mv", "val", window=50, horizon=0).from_rest.any()
+
+
+def test_a_run_whose_first_packet_was_lost_is_not_from_rest():
+    # With seed 3 the packets sent before 0.9 s are lost: the first sample held is not the
+    # link's first, nothing says the history before it was rest, no window begins before it.
+    dataset = _from_start_dataset(link_delay="1.25,loss=0.5", seed=3)
+    rows = dataset.rows("x_mv", "train")
+    sent = rows["t_sent_s"][rows["source"] == 0]
+    assert sent[np.isfinite(sent)][0] == pytest.approx(0.9)
+    w = dataset.windows("x_mv", "train", window=50, horizon=0)
+    assert not w.from_rest.any() and (w.source == 0).sum() == 140 - 49
+    # The same run over a lossless link (seed 3) is from rest.
+    assert _from_start_dataset(seed=3).windows("x_mv", "train", 50, 0).from_rest.any()
 
 
 def test_normalisation_uses_the_training_segment_only(dataset):

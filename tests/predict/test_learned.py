@@ -13,6 +13,7 @@ from delaycomp.predict.training import (
     save_checkpoint,
     train,
 )
+from delaycomp.signals import Sample
 from delaycomp.sim.replay import replay
 
 torch.set_num_threads(1)
@@ -111,3 +112,70 @@ def test_command_line_dataset_train_and_use(tmp_path, log):
     # A profile without this variable's row is a clear error (exit status 2).
     assert main(["train", "--variable", "x_mw", "--data", str(data), "--out", str(models),
                  "--config", str(config), "--profile", "tiny"]) == 2
+
+
+@pytest.fixture(scope="module")
+def from_rest(tmp_path_factory):
+    """A PiLSTM trained on a run from its start (window 20: longer than the 13 ticks before
+    the first arrival, so its first windows reach in front of the run), and that run's log."""
+    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=0.0, duration_s=10.0),),
+                       tests=())
+    logs = synthetic_logs(spec)
+    dataset = build_dataset(spec, logs, "1.25")
+    hyper = VariableHyperparameters(learning_rate=0.01, dense_units=6, depth=2, units=5,
+                                    clip_threshold=1.0)
+    profile = TrainingProfile(epochs=2, batch_size=16, patience=5, lam=0.1, threads=1,
+                              window=20, horizon=0, variables={"f_ev": hyper})
+    result = train(dataset, "f_ev", profile, progress=False)
+    folder = tmp_path_factory.mktemp("rest_models")
+    save_checkpoint(folder / "f_ev", result.model, result.meta)
+    return folder, result, dataset, logs[("1", "A", 0)]
+
+
+def test_a_run_from_rest_is_predicted_by_the_network_from_the_first_sample(from_rest, models):
+    folder, result, dataset, log = from_rest
+    assert result.meta.warm_up == "rest" and models[1].meta.warm_up == "conv"
+    learned = replay(log["t_s"], log["f_ev"], "f_ev", "1.25",
+                     make_predictor("pilstm", "f_ev", models=folder), seed=0)
+    # Offline: the network on the data set's windows, zero rows in front of the run.
+    w = dataset.windows("f_ev", "train", 20, 0)
+    ticks = np.rint(w.t_s / 0.1).astype(int)
+    assert ticks[0] == DELAY_TICKS and w.from_rest[:19].all()
+    x = torch.from_numpy(result.meta.normalisation.features(w.features)).float()
+    with torch.no_grad():
+        offline = result.meta.normalisation.target_inverse(result.model(x)[:, -1].double().numpy())
+    np.testing.assert_allclose(learned.predicted[ticks], offline, rtol=1e-5, atol=1e-7)
+    assert np.all(learned.predicted[:DELAY_TICKS] == 0.0)  # nothing arrived yet
+
+
+@pytest.mark.parametrize("first_seq, warm_after", [(0, 0), (5, 19)])
+def test_only_the_links_first_packet_starts_from_rest(from_rest, first_seq, warm_after):
+    # First sample held: packet 0 (nothing sent before it: the history is rest) or a later one
+    # (a restart mid-run, a lost first packet): then the conventional prediction covers the
+    # first window (20 rows) as for a checkpoint without runs from rest.
+    predictor = make_predictor("pilstm", "f_ev", models=from_rest[0])
+    predictor.reset()
+    warm = []
+    for k in range(30):
+        t = 1.3 + 0.1 * k
+        predictor.step(t, Sample(seq=first_seq + k, value=0.01 * np.sin(t), send_time_s=t - 1.25,
+                                 arrival_time_s=t))
+        warm.append(predictor.warm)
+    assert not any(warm[:warm_after]) and all(warm[warm_after:])
+
+
+def test_a_batch_with_episodes_from_rest_equals_them_run_alone(from_rest):
+    from delaycomp.predict.batch import make_batch_predictor
+
+    folder = from_rest[0]
+    # Episode 0 from rest at once, 1 restarted (first sample held: packet 5), 2 from rest later.
+    first_seq, first_tick = (0, 5, 0), (0, 0, 7)
+    batch = make_batch_predictor("pilstm", "f_ev", 3, models=folder)
+    alone = [make_predictor("pilstm", "f_ev", models=folder) for _ in range(3)]
+    for k in range(40):
+        t = 1.3 + 0.1 * k
+        samples = [None if k < first_tick[i] else
+                   Sample(seq=first_seq[i] + k - first_tick[i], value=0.01 * np.sin(t + i),
+                          send_time_s=t - 1.25, arrival_time_s=t) for i in range(3)]
+        out = batch.step(np.full(3, t), samples)
+        assert out.tolist() == [p.step(t, s) for p, s in zip(alone, samples, strict=True)]

@@ -18,7 +18,12 @@ Protocol (:class:`DatasetSpec`, defaults):
   what its data shows: with one track per operator from the start only (A, B, C), no left turn
   of full strength was in the data and the networks failed on it in the open-loop study.
   (The conventional predictor's features settle once its own output history covers the send
-  times of arriving samples, i.e. after about two delays: 2.6 s at 1.25 s.)
+  times of arriving samples, i.e. after about two delays: 2.6 s at 1.25 s.) With slices from
+  3 s the networks never see a start-up, and the run-time predictor covers the first window
+  (5 s after the first arrival) with the conventional prediction, though the first 6.5 s of a
+  run hold 86 % of the delayed signal's squared error of ``x_mv`` in the open-loop study (the
+  step from rest to cruising speed; mean over operators 1-5). Slices from ``t = 0`` (runs
+  from rest, below) teach the start-up; the README gives what that changes.
 - Split: each training run is cut 70/30 in time order, first part training, last part
   validation (so validation covers all three operators and early stopping favours none).
 - Tests (three 30 s sets from operators not seen in training, from ``t = 40 s``, mid-track):
@@ -30,7 +35,12 @@ Windows (eq 13): ``n`` (paper: 50, 5 s) consecutive rows of features, target the
 value ``horizon`` rows after the last feature row (0: the tick of the newest features; 1: eq 13
 literally, see :mod:`delaycomp.predict.training`); both are training settings
 (``configs/pilstm.toml``), the data set stores per-tick rows. A window never spans two runs or the
-train/validation cut: inputs and target lie in one segment of one run.
+train/validation cut: inputs and target lie in one segment of one run. A run *from rest* (its
+slice starts at ``t = 0`` and the first sample to arrive is the link's first packet) is led by
+``n - 1`` rows of zero features, the vehicle and operator before the start, so that windows
+end at every tick from the first arrival on; the run-time predictor lays out its first
+windows the same way (:mod:`delaycomp.predict.learned`, ``warm_up = "rest"`` in the
+checkpoint).
 
 Normalisation: z-scores of the four features and the target, fitted on the training segment
 only (:func:`fit_normalisation`) and stored with each model.
@@ -267,6 +277,9 @@ class Windows:
         ``(N,)`` time of the target in its run, s.
     source : numpy.ndarray
         ``(N,)`` index of the run in the manifest's sources.
+    from_rest : numpy.ndarray
+        ``(N,)`` bool: the window begins before the first arrival of a run from rest (its rows
+        before it are zero rows: the system at rest).
     """
 
     features: np.ndarray
@@ -274,6 +287,7 @@ class Windows:
     target_features: np.ndarray
     t_s: np.ndarray
     source: np.ndarray
+    from_rest: np.ndarray
 
     def __len__(self) -> int:
         return len(self.target)
@@ -377,20 +391,19 @@ class CouplingDataset:
         return {name: column[mask] for name, column in table.items()}
 
     def windows(self, variable: str, segment: str, window: int, horizon: int) -> Windows:
-        """Windows of ``window`` rows and targets ``horizon`` ticks ahead, run by run."""
+        """Windows of ``window`` rows and targets ``horizon`` ticks ahead, run by run (a run
+        from rest led by zero rows, see :func:`_layout`)."""
         rows = self.rows(variable, segment)
-        feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
-        last = _last_rows(rows["source"], window, horizon)
-        steps = np.arange(1 - window, 1)
-        target = last + horizon
+        lay = _layout(rows, window, horizon)
+        target = lay.row[lay.last + horizon]
         return Windows(
-            features=feats[last[:, None] + steps[None, :]],
+            features=lay.features[lay.last[:, None] + np.arange(1 - window, 1)[None, :]],
             target=rows["x"][target],
-            target_features=feats[target],
+            target_features=lay.features[lay.last + horizon],
             t_s=rows["t_s"][target],
             source=rows["source"][target],
+            from_rest=lay.last - window + 1 < lay.arrival[lay.last],
         )
-
 
     def delayed_windows(self, variable: str, segment: str, window: int,
                         horizon: int) -> DelayedWindows:
@@ -405,38 +418,91 @@ class CouplingDataset:
         if any(name not in rows for name in SEND_TIME_COLUMNS):
             raise ConfigError(f"the data set has no send times ({', '.join(SEND_TIME_COLUMNS)})"
                               "; rebuild it with `delaycomp dataset` for the 'own' physics form")
-        target = _last_rows(rows["source"], window, horizon) + horizon
+        lay = _layout(rows, window, horizon)
+        target_p = lay.last + horizon
+        target = lay.row[target_p]
         sent, sent_prev = rows["t_sent_s"][target], rows["t_sent_prev_s"][target]
         with np.errstate(invalid="ignore"):
             age = np.rint((rows["t_s"][target] - sent) / DT_S)
             interval = np.rint((sent - sent_prev) / DT_S)
-        first = _first_rows(rows["source"])[target]
-        end = target - np.nan_to_num(age, nan=-1.0).astype(int)
+        end = target_p - np.nan_to_num(age, nan=-1.0).astype(int)
         valid = (np.isfinite(age) & np.isfinite(interval) & (age >= 0) & (interval >= 1)
-                 & (interval <= window - 1) & (end - window + 1 >= first) & (end <= target))
-        end = np.where(valid, end, target)
-        valid &= np.isclose(rows["t_s"][end], sent, atol=1e-6)
-        feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
+                 & (interval <= window - 1) & (end - window + 1 >= lay.first[target_p])
+                 & (end <= target_p))
+        end = np.where(valid, end, target_p)
+        valid &= (lay.row[end] >= 0) & np.isclose(rows["t_s"][lay.row[end]], sent, atol=1e-6)
         return DelayedWindows(
-            features=feats[end[:, None] + np.arange(1 - window, 1)[None, :]],
+            features=lay.features[end[:, None] + np.arange(1 - window, 1)[None, :]],
             interval_ticks=np.where(valid, interval, 1).astype(int),
             valid=valid,
         )
 
 
-def _last_rows(source: np.ndarray, window: int, horizon: int) -> np.ndarray:
-    """Row index of each window's last row, run by run (rows of one source are contiguous and
-    in time order, so row index arithmetic holds inside a run)."""
-    return np.concatenate([
-        np.flatnonzero(source == src)[make_windows(count, window, horizon)]
-        for src, count in zip(*np.unique(source, return_counts=True), strict=True)
-    ] or [np.empty(0, dtype=int)])
+@dataclass(frozen=True)
+class _Layout:
+    """One segment's feature rows run by run, each run from rest led by ``window - 1`` zero
+    rows (index arithmetic holds inside a run): ``features`` ``(P, 4)``; ``row`` the segment
+    row of each (-1 for a zero row in front); ``first`` the index of the first row of each
+    row's run, ``arrival`` of its first arrival (of a run from rest; else its first row);
+    ``last`` each window's last row."""
+
+    features: np.ndarray
+    row: np.ndarray
+    first: np.ndarray
+    arrival: np.ndarray
+    last: np.ndarray
 
 
-def _first_rows(source: np.ndarray) -> np.ndarray:
-    """Per row, the index of the first row of its run."""
-    starts = np.r_[True, source[1:] != source[:-1]]
-    return np.maximum.accumulate(np.where(starts, np.arange(len(source)), 0))
+def _layout(rows: Mapping[str, np.ndarray], window: int, horizon: int) -> _Layout:
+    """The windows of one segment's rows (:meth:`CouplingDataset.windows`).
+
+    A run that starts from rest (:func:`_from_rest`) is led by ``window - 1`` rows of zero
+    features, the system before its start, as the run-time predictor's windows are
+    (:mod:`delaycomp.predict.learned`, ``warm_up = "rest"``); its windows end from the tick
+    of the first arrival on (before it nothing is known and the run-time predictor returns 0).
+    """
+    feats = np.stack([rows[name] for name in FEATURE_NAMES], axis=-1)
+    source = rows["source"]
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    first, arrival, last, offset = [], [], [], 0
+    for src in np.unique(source):
+        idx = np.flatnonzero(source == src)
+        arrived = _from_rest(rows, idx)
+        pad = 0 if arrived is None else window - 1
+        arrived = 0 if arrived is None else arrived
+        parts.append((np.zeros((pad, feats.shape[1])), np.full(pad, -1)))
+        parts.append((feats[idx], idx))
+        ends = make_windows(pad + len(idx), window, horizon)
+        ends = ends[ends >= pad + arrived]
+        n = pad + len(idx)
+        first.append(np.full(n, offset))
+        arrival.append(np.full(n, offset + pad + arrived))
+        last.append(offset + ends)
+        offset += n
+    if not parts:
+        empty = np.empty(0, dtype=int)
+        return _Layout(np.empty((0, feats.shape[1])), empty, empty, empty, empty)
+    return _Layout(np.concatenate([f for f, _ in parts]), np.concatenate([r for _, r in parts]),
+                   np.concatenate(first), np.concatenate(arrival), np.concatenate(last))
+
+
+def _from_rest(rows: Mapping[str, np.ndarray], idx: np.ndarray) -> int | None:
+    """Index (in ``idx``) of the first arrival if the run of rows ``idx`` starts from rest,
+    else None.
+
+    A run starts from rest when its rows begin at the run's first tick (``t = 0``), before
+    anything arrived, and the first sample to arrive is the link's first packet (sent at
+    ``t = 0``): nothing was sent before, so the history in front of it is the vehicle and the
+    operator at rest. The run-time predictor applies the same test (the first sample it
+    holds has sequence number 0). Data sets without send times have no such run.
+    """
+    if "t_sent_s" not in rows or len(idx) == 0 or abs(rows["t_s"][idx[0]]) > 1e-9:
+        return None
+    sent = rows["t_sent_s"][idx]
+    arrived = np.flatnonzero(np.isfinite(sent))
+    if len(arrived) == 0 or abs(sent[arrived[0]]) > 1e-9:
+        return None
+    return int(arrived[0])
 
 
 def fit_normalisation(dataset: CouplingDataset, variable: str) -> Normalisation:

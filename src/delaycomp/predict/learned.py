@@ -28,7 +28,14 @@ Each 10 Hz tick, for each episode, :meth:`LearnedBatch.step`
 
 Until a full window (and ``horizon`` more ticks) exists, i.e. for the first ``n + horizon``
 ticks after the first sample arrived (about 5 s), it returns the conventional prediction, and
-0 before any sample arrived. ``warm`` tells which is in use.
+0 before any sample arrived. ``warm`` tells which is in use. A checkpoint trained on runs from
+their start (``warm_up = "rest"``, :class:`~delaycomp.predict.training.CheckpointMeta`) covers
+those seconds itself when the episode starts from rest, i.e. when the first sample held is the
+link's first packet (sequence number 0: nothing was sent before it): the ``n - 1`` rows in front
+of it are then the system at rest, zero features, exactly as its training windows were laid out
+(:meth:`~delaycomp.data.datasets.CouplingDataset.windows`), and the network's output is
+returned from that first sample on. After a restart mid-run (the stale-sample guard's) the first
+sample held is a later one and the conventional prediction covers the first window again.
 
 torch is imported when the first learned predictor is made, so importing this module (which
 the predictor registry does for every run) stays cheap for runs that use other predictors.
@@ -100,7 +107,8 @@ class LearnedBatch:
         # when its window starts, so what they held before never reaches an output.
         self._state = self.network.zero_state(n, self.meta.window)
         self._features = np.zeros((n, len(self._mean)))
-        self._rows = [0] * n  # rows appended since the first sample
+        self._rows = [0] * n  # rows appended since the first sample (+ n - 1 from rest)
+        self._rest_state: tuple[np.ndarray, np.ndarray] | None = None  # see _start_from_rest
         self._pending: list[deque[float]] = [deque() for _ in range(n)]
         self.warm = np.zeros(n, dtype=bool)
 
@@ -125,6 +133,9 @@ class LearnedBatch:
         active = []
         for i, (conv, sample) in enumerate(zip(self._conv, samples, strict=True)):
             out[i] = conv.step(float(times[i]), sample)
+            if rows[i] == 0 and sample is not None and sample.seq == 0 \
+                    and self.meta.warm_up == "rest":
+                self._start_from_rest(i)
             # A row per tick from the first sample on (repeated samples included), as in the data.
             if sample is not None or rows[i] > 0:
                 active.append(i)
@@ -145,6 +156,20 @@ class LearnedBatch:
                 self.warm[i] = True
                 out[i] = pending.popleft()
         return out
+
+    def _start_from_rest(self, i: int) -> None:
+        """Episode ``i``'s windows as if ``n - 1`` rows of zero features (the system at rest)
+        came before its first: the window that ends with the next row has ``n - 1`` of them."""
+        window = self.meta.window
+        if self._rest_state is None:  # the same for every episode: computed once
+            state = self.network.zero_state(1, window)
+            rest_row = ((0.0 - self._mean) / self._std)[None, :]
+            for r in range(window - 1):
+                self.network.clear(state, np.array([0]), np.array([r]))
+                self.network.step(rest_row, state)
+            self._rest_state = (state[0][:, 0].copy(), state[1][:, 0].copy())
+        self._state[0][:, i], self._state[1][:, i] = self._rest_state
+        self._rows[i] = window - 1
 
 
 class LearnedPredictor:

@@ -271,6 +271,12 @@ class CheckpointMeta(StrictModel):
         Tick period, s.
     alpha, beta : float
         eq 11 gains of the conventional predictor that made the ``x_p`` feature (and of ``F``).
+    warm_up : {"conv", "rest"}
+        What the run-time predictor returns before its first full window: ``"conv"``, the
+        conventional prediction (the training data had no run from its start); ``"rest"``, the
+        network's output over a window whose rows before the link's first packet are the
+        system at rest (zero features), as the training data's runs from rest are laid out
+        (:meth:`~delaycomp.data.datasets.CouplingDataset.windows`).
     data_sha256 : str
         Content hash of the training data table.
     best_epoch, epochs_run : int
@@ -293,6 +299,7 @@ class CheckpointMeta(StrictModel):
     dt_s: float = Field(gt=0.0)
     alpha: float
     beta: float
+    warm_up: Literal["conv", "rest"] = "conv"
     data_sha256: str
     best_epoch: int
     epochs_run: int
@@ -364,6 +371,12 @@ def _tensors(dataset: CouplingDataset, variable: str, segment: str, profile: Tra
     return _Batch(torch.from_numpy(norm.features(w.features)).float(),
                   torch.from_numpy(norm.target(w.target)).float(),
                   torch.from_numpy(w.target_features).float(), **own)
+
+
+def _warm_up(dataset: CouplingDataset, variable: str, profile: TrainingProfile) -> str:
+    """``"rest"`` if training windows begin before their run (runs from rest), else ``"conv"``."""
+    w = dataset.windows(variable, "train", profile.window, profile.horizon)
+    return "rest" if w.from_rest.any() else "conv"
 
 
 def _losses(model: RecurrentPredictorNet, batch: _Batch, loss: _Loss
@@ -441,6 +454,7 @@ def train(
         variable=variable, architecture=arch, hyperparameters=hyper, training=profile.settings,
         feature_order=FEATURE_NAMES, normalisation=norm, window=profile.window,
         horizon=profile.horizon, dt_s=DT_S, alpha=alpha, beta=beta,
+        warm_up=_warm_up(dataset, variable, profile),
         data_sha256=dataset.manifest["sha256"][variable], best_epoch=fit.best_epoch,
         epochs_run=len(fit.history["epoch"]), best_val_loss=fit.best_val, versions=versions(),
     )

@@ -10,6 +10,7 @@ from delaycomp.predict.combination import (
     CombinationBatch,
     CombinationParams,
     CombinedPredictor,
+    combination_defaults,
     combination_weight,
 )
 from delaycomp.signals import Sample
@@ -91,11 +92,12 @@ def test_no_estimate_before_the_run_means_no_score():
 
 
 def test_reset_forgets_and_batch_equals_single():
+    prior = combination_defaults().prior_weight  # the packaged predictors.toml's
     single = CombinedPredictor(Fixed(lambda now, s: truth(now) + 0.01))
     run(single)
-    assert single.weight != pytest.approx(0.5)
+    assert single.weight != pytest.approx(prior)
     single.reset()
-    assert single.weight == pytest.approx(0.5)
+    assert single.weight == pytest.approx(prior)
     a, b = (Fixed(lambda now, s: hold(now, s) * 1.1) for _ in range(2))
     batch = CombinationBatch(PredictorBatch([a, b]))
     solo = CombinedPredictor(Fixed(lambda now, s: hold(now, s) * 1.1))

@@ -73,7 +73,7 @@ class CombinationParams(StrictModel):
     """
 
     memory_s: float = Field(default=20.0, gt=0.0, le=3600.0)
-    prior_weight: float = Field(default=0.5, ge=0.0, le=1.0)
+    prior_weight: float = Field(default=0.9, ge=0.0, le=1.0)
     prior_samples: float = Field(default=20.0, ge=0.0, le=1e6)
     history_s: float = Field(default=4.0, gt=0.0, le=60.0)
 

@@ -144,6 +144,13 @@ def test_a_run_from_rest_is_led_by_zero_rows():
     np.testing.assert_array_equal(w.from_rest, rest & (w.t_s < 0.1 * (DELAY_TICKS + 49) - 1e-9))
     # A validation segment starts mid-run: no zero rows.
     assert not dataset.windows("x_mv", "val", window=50, horizon=0).from_rest.any()
+    # The window ending at t - T (the "own" physics form) exists once t - T is at or after the
+    # first arrival: from tick 26 on, and it is the window ending 13 ticks earlier.
+    d = dataset.delayed_windows("x_mv", "train", window=50, horizon=0)
+    ticks = np.rint(w.t_s / 0.1).astype(int)
+    np.testing.assert_array_equal(d.valid[rest], ticks[rest] >= 2 * DELAY_TICKS)
+    np.testing.assert_array_equal(d.features[rest][ticks[rest] >= 2 * DELAY_TICKS],
+                                  w.features[rest][:-DELAY_TICKS])
 
 
 def test_a_run_whose_first_packet_was_lost_is_not_from_rest():

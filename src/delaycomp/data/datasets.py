@@ -407,7 +407,9 @@ class CouplingDataset:
 
     def delayed_windows(self, variable: str, segment: str, window: int,
                         horizon: int) -> DelayedWindows:
-        """The window ending at ``t - T`` for each of :meth:`windows` (same order).
+        """The window ending at ``t - T`` for each of :meth:`windows` (same order); valid only
+        where that window ends at or after its run's first arrival (before it the run-time
+        predictor returns 0, not the network's output).
 
         Raises
         ------
@@ -428,7 +430,7 @@ class CouplingDataset:
         end = target_p - np.nan_to_num(age, nan=-1.0).astype(int)
         valid = (np.isfinite(age) & np.isfinite(interval) & (age >= 0) & (interval >= 1)
                  & (interval <= window - 1) & (end - window + 1 >= lay.first[target_p])
-                 & (end <= target_p))
+                 & (end >= lay.arrival[target_p]) & (end <= target_p))
         end = np.where(valid, end, target_p)
         valid &= (lay.row[end] >= 0) & np.isclose(rows["t_s"][lay.row[end]], sent, atol=1e-6)
         return DelayedWindows(

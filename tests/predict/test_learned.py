@@ -87,7 +87,7 @@ def test_wrong_layer_type_or_missing_folder_is_refused(models):
         make_predictor("pilstm", "f_ev")
 
 
-def test_command_line_dataset_train_and_use(tmp_path, log):
+def test_command_line_dataset_train_and_use(tmp_path, log, capsys):
     from delaycomp.cli import main
     from delaycomp.predict.training import PilstmConfig, dump_pilstm_config
 
@@ -105,6 +105,8 @@ def test_command_line_dataset_train_and_use(tmp_path, log):
     assert main(["train", "--variable", "x_mv", "--data", str(data), "--out", str(models),
                  "--config", str(config), "--profile", "tiny", "--lambda", "0"]) == 0
     assert (models / "x_mv_history.csv").exists()
+    # Slices from 3 s: no run from rest, the report says the start-up is conv's.
+    assert "start-up: conv until the first window is full" in capsys.readouterr().out
     predictor = make_predictor("pilstm", "x_mv", models=models)
     assert predictor.meta.training.lam == 0.0
     out = replay(log["t_s"], log["x_mv"], "x_mv", "1.25", predictor, seed=0).predicted

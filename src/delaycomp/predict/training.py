@@ -482,9 +482,11 @@ def train_models(dataset: CouplingDataset, profile: TrainingProfile, out: str | 
         write_history(out / f"{variable}_history", result.history)
         meta = metas[variable] = result.meta
         if report is not None:
+            start = ("the network from the first sample (trained on runs from rest)"
+                     if meta.warm_up == "rest" else "conv until the first window is full")
             report(f"{variable}: best validation RMSE {meta.best_val_loss:.4f} (target stds) at "
-                   f"epoch {meta.best_epoch}/{meta.epochs_run}; wrote {out / variable}"
-                   ".safetensors")
+                   f"epoch {meta.best_epoch}/{meta.epochs_run}; start-up: {start}; wrote "
+                   f"{out / variable}.safetensors")
     return metas
 
 

@@ -24,7 +24,14 @@ __all__ = [
     "Packet",
     "sample_of",
     "channel_seed",
+    "REST_START_PACKETS",
 ]
+
+REST_START_PACKETS = 5
+"""A first sample held whose sequence number is below this (one of the link's first packets,
+sent in its first 0.4 s at one packet a 10 Hz tick) starts an episode from rest: the learned
+predictors of a checkpoint with ``warm_up = "rest"`` and the data sets' runs from rest
+(:mod:`delaycomp.predict.learned`, :mod:`delaycomp.data.datasets`) apply the same test."""
 
 FORWARD_VARIABLES = ("x_mv", "x_mw")
 BACKWARD_VARIABLES = ("f_ev", "f_ew")

@@ -20,6 +20,7 @@ from delaycomp.data.datasets import (
     synthetic_logs,
     write_dataset,
 )
+from delaycomp.signals import REST_START_PACKETS
 
 DELAY_TICKS = 13  # 1.25 s at 10 Hz: the newest sample at tick k was sent at tick k - 13
 
@@ -164,6 +165,20 @@ def test_a_run_whose_first_packet_was_lost_is_not_from_rest():
     assert not w.from_rest.any() and (w.source == 0).sum() == 140 - 49
     # The same run over a lossless link (seed 3) is from rest.
     assert _from_start_dataset(seed=3).windows("x_mv", "train", 50, 0).from_rest.any()
+
+
+def test_a_run_whose_first_sample_held_is_one_of_the_first_packets_is_from_rest():
+    # Jitter of +-0.5 s, seed 1: packets 0-2 arrive in one tick and the newest held is packet 2
+    # (sent at 0.2 s, among the first REST_START_PACKETS): from rest, windows from that tick on.
+    dataset = _from_start_dataset(link_delay="1.25+-0.5", seed=1)
+    rows = dataset.rows("x_mv", "train")
+    sent = rows["t_sent_s"][rows["source"] == 0]
+    arrival = np.flatnonzero(np.isfinite(sent))[0]
+    assert sent[arrival] == pytest.approx(0.2) and REST_START_PACKETS > 2
+    w = dataset.windows("x_mv", "train", window=50, horizon=0)
+    rest = w.source == 0
+    assert w.from_rest[rest][0] and (w.source == 0).sum() == 140 - arrival
+    np.testing.assert_array_equal(w.features[rest][0][:-1], 0.0)
 
 
 def test_normalisation_uses_the_training_segment_only(dataset):

@@ -150,11 +150,12 @@ def test_a_run_from_rest_is_predicted_by_the_network_from_the_first_sample(from_
     assert np.all(learned.predicted[:DELAY_TICKS] == 0.0)  # nothing arrived yet
 
 
-@pytest.mark.parametrize("first_seq, warm_after", [(0, 0), (5, 19)])
-def test_only_the_links_first_packet_starts_from_rest(from_rest, first_seq, warm_after):
-    # First sample held: packet 0 (nothing sent before it: the history is rest) or a later one
-    # (a restart mid-run, a lost first packet): then the conventional prediction covers the
-    # first window (20 rows) as for a checkpoint without runs from rest.
+@pytest.mark.parametrize("first_seq, warm_after", [(0, 0), (4, 0), (5, 19), (40, 19)])
+def test_only_the_links_first_packets_start_from_rest(from_rest, first_seq, warm_after):
+    # First sample held: one of the link's first REST_START_PACKETS = 5 packets (the history
+    # in front of it is rest) or a later one (a restart mid-run, lost first packets): then the
+    # conventional prediction covers the first window (20 rows) as for a checkpoint without
+    # runs from rest.
     predictor = make_predictor("pilstm", "f_ev", models=from_rest[0])
     predictor.reset()
     warm = []

@@ -76,7 +76,7 @@ from pydantic import Field, model_validator
 from delaycomp.config import ConfigError, StrictModel
 from delaycomp.predict.conventional import FEATURE_NAMES, ConventionalPredictor
 from delaycomp.provenance import versions
-from delaycomp.signals import COUPLING_VARIABLES, direction_of
+from delaycomp.signals import COUPLING_VARIABLES, REST_START_PACKETS, direction_of
 from delaycomp.sim.channel import DelaySpec, parse_delay
 from delaycomp.sim.replay import replay
 
@@ -493,16 +493,17 @@ def _from_rest(rows: Mapping[str, np.ndarray], idx: np.ndarray) -> int | None:
     else None.
 
     A run starts from rest when its rows begin at the run's first tick (``t = 0``), before
-    anything arrived, and the first sample to arrive is the link's first packet (sent at
-    ``t = 0``): nothing was sent before, so the history in front of it is the vehicle and the
-    operator at rest. The run-time predictor applies the same test (the first sample it
-    holds has sequence number 0). Data sets without send times have no such run.
+    anything arrived, and the first sample held is one of the link's first
+    :data:`~delaycomp.signals.REST_START_PACKETS` packets (sent at a tick of the first
+    0.4 s, one packet a tick): little was sent before it, so the history in front of it is
+    the vehicle and the operator at rest. The run-time predictor applies the same test to the
+    first sample's sequence number. Data sets without send times have no such run.
     """
     if "t_sent_s" not in rows or len(idx) == 0 or abs(rows["t_s"][idx[0]]) > 1e-9:
         return None
     sent = rows["t_sent_s"][idx]
     arrived = np.flatnonzero(np.isfinite(sent))
-    if len(arrived) == 0 or abs(sent[arrived[0]]) > 1e-9:
+    if len(arrived) == 0 or sent[arrived[0]] > (REST_START_PACKETS - 1) * DT_S + 1e-9:
         return None
     return int(arrived[0])
 

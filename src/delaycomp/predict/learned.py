@@ -30,12 +30,15 @@ Until a full window (and ``horizon`` more ticks) exists, i.e. for the first ``n 
 ticks after the first sample arrived (about 5 s), it returns the conventional prediction, and
 0 before any sample arrived. ``warm`` tells which is in use. A checkpoint trained on runs from
 their start (``warm_up = "rest"``, :class:`~delaycomp.predict.training.CheckpointMeta`) covers
-those seconds itself when the episode starts from rest, i.e. when the first sample held is the
-link's first packet (sequence number 0: nothing was sent before it): the ``n - 1`` rows in front
-of it are then the system at rest, zero features, exactly as its training windows were laid out
-(:meth:`~delaycomp.data.datasets.CouplingDataset.windows`), and the network's output is
-returned from that first sample on. After a restart mid-run (the stale-sample guard's) the first
-sample held is a later one and the conventional prediction covers the first window again.
+those seconds itself when the episode starts from rest, i.e. when the first sample held is one
+of the link's first :data:`~delaycomp.signals.REST_START_PACKETS` packets (sent in its first
+0.4 s at 10 Hz; on a jittered link the first few often arrive in one tick and the receiver
+holds the newest): the
+``n - 1`` rows in front of it are then the system at rest, zero features, exactly as its
+training windows were laid out (:meth:`~delaycomp.data.datasets.CouplingDataset.windows`, same
+rule), and the network's output is returned from that first sample on. After a restart mid-run
+(the stale-sample guard's) the first sample held is a later one and the conventional
+prediction covers the first window again.
 
 torch is imported when the first learned predictor is made, so importing this module (which
 the predictor registry does for every run) stays cheap for runs that use other predictors.
@@ -56,7 +59,7 @@ from delaycomp.predict.batch import (
     register_batch_predictor,
 )
 from delaycomp.predict.conventional import ConventionalPredictor
-from delaycomp.signals import Sample, direction_of
+from delaycomp.signals import REST_START_PACKETS, Sample, direction_of
 
 __all__ = ["LearnedBatch", "LearnedPredictor", "PREDICTOR_CELLS"]
 
@@ -133,7 +136,7 @@ class LearnedBatch:
         active = []
         for i, (conv, sample) in enumerate(zip(self._conv, samples, strict=True)):
             out[i] = conv.step(float(times[i]), sample)
-            if rows[i] == 0 and sample is not None and sample.seq == 0 \
+            if rows[i] == 0 and sample is not None and sample.seq < REST_START_PACKETS \
                     and self.meta.warm_up == "rest":
                 self._start_from_rest(i)
             # A row per tick from the first sample on (repeated samples included), as in the data.

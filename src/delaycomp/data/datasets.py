@@ -35,12 +35,12 @@ Windows (eq 13): ``n`` (paper: 50, 5 s) consecutive rows of features, target the
 value ``horizon`` rows after the last feature row (0: the tick of the newest features; 1: eq 13
 literally, see :mod:`delaycomp.predict.training`); both are training settings
 (``configs/pilstm.toml``), the data set stores per-tick rows. A window never spans two runs or the
-train/validation cut: inputs and target lie in one segment of one run. A run *from rest* (its
-slice starts at ``t = 0`` and the first sample to arrive is the link's first packet) is led by
-``n - 1`` rows of zero features, the vehicle and operator before the start, so that windows
-end at every tick from the first arrival on; the run-time predictor lays out its first
-windows the same way (:mod:`delaycomp.predict.learned`, ``warm_up = "rest"`` in the
-checkpoint).
+train/validation cut: inputs and target lie in one segment of one run. A run *from rest* (its slice
+starts at ``t = 0`` and the first sample held is one of the link's first
+:data:`~delaycomp.signals.REST_START_PACKETS` packets) is led by ``n - 1`` rows of zero features,
+the vehicle and operator before the start, so that windows end at every tick from the first arrival
+on; the run-time predictor lays out its first windows the same way
+(:mod:`delaycomp.predict.learned`, ``warm_up = "rest"`` in the checkpoint).
 
 Normalisation: z-scores of the four features and the target, fitted on the training segment
 only (:func:`fit_normalisation`) and stored with each model.

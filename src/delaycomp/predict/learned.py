@@ -28,17 +28,16 @@ Each 10 Hz tick, for each episode, :meth:`LearnedBatch.step`
 
 Until a full window (and ``horizon`` more ticks) exists, i.e. for the first ``n + horizon``
 ticks after the first sample arrived (about 5 s), it returns the conventional prediction, and
-0 before any sample arrived. ``warm`` tells which is in use. A checkpoint trained on runs from
-their start (``warm_up = "rest"``, :class:`~delaycomp.predict.training.CheckpointMeta`) covers
-those seconds itself when the episode starts from rest, i.e. when the first sample held is one
-of the link's first :data:`~delaycomp.signals.REST_START_PACKETS` packets (sent in its first
-0.4 s at 10 Hz; on a jittered link the first few often arrive in one tick and the receiver
-holds the newest): the
-``n - 1`` rows in front of it are then the system at rest, zero features, exactly as its
+0 before any sample arrived. ``warm`` tells which is in use. A checkpoint trained on runs from their
+start (``warm_up = "rest"``, :class:`~delaycomp.predict.training.CheckpointMeta`) covers those
+seconds itself when the episode starts from rest, i.e. when the first sample held is one of the
+link's first :data:`~delaycomp.signals.REST_START_PACKETS` packets (sent in its first 0.4 s at 10
+Hz; on a jittered link the first few often arrive in one tick and the receiver holds the newest):
+the ``n - 1`` rows in front of it are then the system at rest, zero features, exactly as its
 training windows were laid out (:meth:`~delaycomp.data.datasets.CouplingDataset.windows`, same
-rule), and the network's output is returned from that first sample on. After a restart mid-run
-(the stale-sample guard's) the first sample held is a later one and the conventional
-prediction covers the first window again.
+rule), and the network's output is returned from that first sample on. After a restart mid-run (the
+stale-sample guard's) the first sample held is a later one and the conventional prediction covers
+the first window again.
 
 torch is imported when the first learned predictor is made, so importing this module (which
 the predictor registry does for every run) stays cheap for runs that use other predictors.

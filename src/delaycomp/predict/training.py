@@ -274,9 +274,9 @@ class CheckpointMeta(StrictModel):
     warm_up : {"conv", "rest"}
         What the run-time predictor returns before its first full window: ``"conv"``, the
         conventional prediction (the training data had no run from its start); ``"rest"``, the
-        network's output over a window whose rows before the link's first packet are the
-        system at rest (zero features), as the training data's runs from rest are laid out
-        (:meth:`~delaycomp.data.datasets.CouplingDataset.windows`).
+        network's output over a window whose rows before the first sample held (one of the link's
+        first packets) are the system at rest (zero features), as the training data's runs from rest
+        are laid out (:meth:`~delaycomp.data.datasets.CouplingDataset.windows`).
     data_sha256 : str
         Content hash of the training data table.
     best_epoch, epochs_run : int

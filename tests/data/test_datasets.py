@@ -15,6 +15,7 @@ from delaycomp.data.datasets import (
     build_dataset,
     content_sha256,
     fit_normalisation,
+    load_dataset_spec,
     make_windows,
     read_dataset,
     synthetic_logs,
@@ -50,19 +51,34 @@ def test_default_protocol_is_the_papers():
     assert roles == ["train", "train", "train", "test1", "test2", "test3"]
 
 
-def test_shipped_from_rest_spec_is_the_default_protocol_from_the_start():
-    """docs/from_rest_dataset_spec.toml: the default protocol, its 3 s slices from t = 0."""
-    from pathlib import Path
-
-    from delaycomp.config import load_toml
-
-    root = Path(__file__).resolve().parents[2]
-    spec = load_toml(root / "docs" / "from_rest_dataset_spec.toml", DatasetSpec)
-    default = DatasetSpec()
+def test_packaged_from_3s_spec_is_the_default_protocol_with_its_slices_from_3_s():
+    """Spec ``from_3s``: the former default, its runs-from-rest slices at 3 s."""
+    spec = load_dataset_spec("from_3s")
+    default = load_dataset_spec(None)
+    assert default == DatasetSpec()
     assert spec.tests == default.tests and spec.validation_fraction == 0.3
-    assert [s.model_copy(update={"start_s": 3.0}) if s.start_s == 0.0 else s
+    assert [s.start_s for s in default.train] == [0.0, 60.0, 0.0]
+    assert [s.start_s for s in spec.train] == [3.0, 60.0, 3.0]
+    assert [s.model_copy(update={"start_s": 0.0}) if s.start_s == 3.0 else s
             for s in spec.train] == list(default.train)
-    assert [s.start_s for s in spec.train] == [0.0, 60.0, 0.0]
+
+
+def test_packaged_broad_spec_names_packaged_operators_and_starts_from_rest():
+    """Spec ``broad`` (its split from the held-out protocol: tests/evaluate/test_generalisation)."""
+    from delaycomp.sim.operators import load_operator
+
+    spec = load_dataset_spec("broad")
+    assert {s.operator for s in spec.train} == {"1", "2", "3", "broad1", "broad2", "broad3",
+                                                "broad4"}
+    assert [s.start_s for s in spec.train if s.start_s != 0.0] == [60.0]  # operator 2's
+    assert [load_operator(f"broad{i}").name for i in range(1, 5)] == [
+        "broad1", "broad2", "broad3", "broad4"]
+    assert spec.tests == DatasetSpec().tests
+
+
+def test_unknown_dataset_spec_name_says_what_is_shipped():
+    with pytest.raises(ConfigError, match="unknown dataset 'nope'.*broad, from_3s"):
+        load_dataset_spec("nope")
 
 
 def test_split_is_70_30_in_time_order_per_run(dataset):

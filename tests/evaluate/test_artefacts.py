@@ -6,22 +6,28 @@ import pytest
 from delaycomp.evaluate.artefacts import (
     ClosedLoopResult,
     FigureFile,
-    IdealLogs,
     OpenLoopResult,
+    RunLogs,
     Table2,
     TrackMaps,
 )
 from delaycomp.evaluate.open_loop import OpenLoopRow, OpenLoopTable
 
 
-def test_ideal_logs_round_trip(tmp_path):
-    key = ("3", "B", 2)
-    logs = IdealLogs({key: {"t_s": np.arange(3) * 0.1, "x_mv": np.array([0.0, 0.01, 0.02])}},
-                     {key: {"completion_time_s": 150.5, "finished": True}})
+def test_run_logs_round_trip(tmp_path):
+    """An ideal run's key and a delayed run's (operator given by path) load back equal."""
+    ideal, delayed = ("3", "B", 2), ("docs/op.toml", "C", 0, "delayed", "1.25", "conv")
+    logs = RunLogs({k: {"t_s": np.arange(3) * 0.1, "x_mv": np.array([0.0, 0.01, i])}
+                    for i, k in enumerate((ideal, delayed))},
+                   {ideal: {"completion_time_s": 150.5, "finished": True},
+                    delayed: {"completion_time_s": 190.0, "finished": False}})
     logs.save(tmp_path)
-    back = IdealLogs.load(tmp_path)
-    assert list(back.logs) == [key] and back.summaries == logs.summaries
-    assert np.array_equal(back.logs[key]["x_mv"], logs.logs[key]["x_mv"])
+    back = RunLogs.load(tmp_path)
+    assert list(back.logs) == [ideal, delayed] and back.summaries == logs.summaries
+    for key in (ideal, delayed):
+        assert np.array_equal(back.logs[key]["x_mv"], logs.logs[key]["x_mv"])
+    assert sorted(p.name for p in tmp_path.glob("*.parquet")) == [
+        "op3_B_s2.parquet", "opdocs-op.toml_C_s0_delayed_1.25_conv.parquet"]
 
 
 def test_tables_and_figures_round_trip(tmp_path):

@@ -1,6 +1,5 @@
 """The held-out protocol: its metric by hand, harm cells, intervals, drawn operators, files."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,17 +109,14 @@ def test_missing_trace_folder_is_one_clear_line(tmp_path, capsys):
     assert "--rtt-dir" in err and "no such folder" in err and len(err.splitlines()) == 1
 
 
-def test_broad_training_data_stay_off_the_held_out_protocol(monkeypatch):
-    """docs/broad_dataset_spec.toml: drawn training profiles, none of the protocol's runs."""
-    from delaycomp.config import load_toml
-    from delaycomp.data.datasets import DatasetSpec
+def test_broad_training_data_stay_off_the_held_out_protocol():
+    """Data-set spec ``broad``: drawn training profiles, none of the protocol's runs."""
+    from delaycomp.data.datasets import load_dataset_spec
 
     def behaviour(profile):  # a profile's parameters, without its name and description
         return tuple(sorted(profile.model_dump(exclude={"name", "description"}).items()))
 
-    root = Path(__file__).resolve().parents[2]
-    monkeypatch.chdir(root)  # its profile paths are relative to the repository root
-    data = load_toml(root / "docs" / "broad_dataset_spec.toml", DatasetSpec)
+    data = load_dataset_spec("broad")
     protocol = load_generalisation_spec()
     held_out = [load_operator(o) for o in protocol.operators] + sample_operator_profiles(
         protocol.random_operators, protocol.random_seed, protocol.widen)

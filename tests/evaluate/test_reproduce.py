@@ -3,6 +3,7 @@
 import json
 import re
 
+import numpy as np
 import pytest
 
 from delaycomp.evaluate.reproduce import reproduce
@@ -168,3 +169,63 @@ def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
         assert (info["depth"], info["depth_raised"]) == (depth, cell == "lstm_gru")
         _, meta = load_checkpoint(out / "x_mw", variable="x_mw")
         assert meta.architecture.depth == depth and meta.architecture.cell == cell
+
+
+def _spec_profile(tmp_path, spec_text: str):
+    from delaycomp.evaluate.reproduce import load_reproduce_profile
+
+    (tmp_path / "spec.toml").write_text(spec_text)
+    profile = write_profile(tmp_path, 1)
+    profile.write_text(profile.read_text().replace(
+        'operators = ["1", "4"]', f'operators = ["4"]\ndataset_spec = "{tmp_path / "spec.toml"}"'))
+    return load_reproduce_profile(profile)
+
+
+def test_a_dataset_spec_with_a_delayed_run_simulates_it_for_the_data(tmp_path):
+    """The profile's ``dataset_spec`` sets the data; a delayed slice is run under its delay
+    (the logs stage holds it beside the open-loop study's ideal run), and the data set's rows
+    are that run's: its undelayed speed command is the delayed run's own, not an ideal run's."""
+    from delaycomp.evaluate.reproduce import Pipeline
+
+    prof = _spec_profile(tmp_path, """
+[[train]]
+operator = "1"
+track = "A"
+start_s = 0.0
+duration_s = 20.0
+case = "delayed"
+run_delay = "1.25"
+[[tests]]
+operator = "4"
+track = "A"
+start_s = 10.0
+duration_s = 5.0
+""")
+    pipe = Pipeline(prof, tmp_path / "out", jobs=2, log=lambda m: None)
+    logs = pipe.logs().logs
+    delayed = ("1", "A", 0, "delayed", "1.25", "conv")
+    assert set(logs) == {delayed, ("4", "A", 0), ("4", "C", 0)}
+    data = pipe.dataset()
+    rows = data.rows("x_mv", "train")
+    log = logs[delayed]
+    k = int(round(rows["t_s"][0] / 0.1))
+    np.testing.assert_allclose(rows["x"], log["x_mv"][k:k + len(rows["x"])])
+    assert data.manifest["spec"]["train"][0]["case"] == "delayed"
+
+
+def test_a_dataset_spec_with_a_learned_predicted_run_is_refused(tmp_path):
+    from delaycomp.config import ConfigError
+    from delaycomp.evaluate.reproduce import Pipeline
+
+    prof = _spec_profile(tmp_path, """
+[[train]]
+operator = "1"
+track = "A"
+start_s = 0.0
+duration_s = 20.0
+case = "predicted"
+run_delay = "1.25"
+predictor = "pilstm"
+""")
+    with pytest.raises(ConfigError, match="predicted runs with pilstm need trained models"):
+        Pipeline(prof, tmp_path / "out", jobs=1, log=lambda m: None).logs()

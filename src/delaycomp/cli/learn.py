@@ -1,6 +1,6 @@
 """``delaycomp dataset | train | train-all | tune``: data sets and learned predictors.
 
-- ``dataset --out DIR [--spec FILE] [--delay 1.25] [--seed N] [--synthetic] [--models DIR]``:
+- ``dataset --out DIR [--spec NAME|FILE] [--delay 1.25] [--seed N] [--synthetic] [--models DIR]``:
   run the simulator for every run the spec names (default: the paper protocol, ideal runs,
   :class:`~delaycomp.data.datasets.DatasetSpec`; a source may name a delayed or predicted run,
   whose learned predictor reads ``--models``), replay them over the delayed link with the
@@ -32,10 +32,11 @@ from tqdm.auto import tqdm
 
 from delaycomp.cli import _args
 from delaycomp.cli._checks import out_dir, out_file, predictor_options
-from delaycomp.config import load_toml, validate
+from delaycomp.config import validate
 from delaycomp.data.datasets import (
     DatasetSpec,
     build_dataset,
+    load_dataset_spec,
     read_dataset,
     synthetic_logs,
     write_dataset,
@@ -67,7 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``dataset``, ``train``, ``train-all`` and ``tune`` subcommands."""
     p = subparsers.add_parser("dataset", help="build the learned predictors' data set")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--spec", type=Path, default=None, help="data set spec (TOML)")
+    p.add_argument("--spec", default=None,
+                   help="data set spec: packaged name (broad, from_3s) or TOML file "
+                        "(default: the paper protocol, from rest)")
     p.add_argument("--delay", default="1.25", help="link delay, e.g. 1.25 or 1.0+-0.25")
     p.add_argument("--seed", type=_args.seed, default=0, help="seed of the link's random draws")
     p.add_argument("--synthetic", action="store_true",
@@ -124,26 +127,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _simulated_logs(spec: DatasetSpec, options: dict[str, dict]) -> dict:
     """The simulator log of every run the spec's sources name, by run key."""
     from delaycomp.evaluate.episodes import run_episode
-    from delaycomp.sim.channel import parse_delay
-    from delaycomp.sim.episode import EpisodeConfig
 
     runs = {src.run_key: src for _, src in spec.sources()}
-    logs = {}
-    for key, src in tqdm(runs.items(), desc="simulating runs", unit="run"):
-        delayed = src.case != "ideal"
-        config = EpisodeConfig.make(
-            delay=parse_delay(src.run_delay) if delayed else None, track=src.track,
-            operator=src.operator, case=src.case, seed=src.seed, predictor=src.predictor,
-            predictor_options=options.get(src.predictor, {}))
-        logs[key] = run_episode(config).log
-    return logs
+    return {key: run_episode(src.episode_config(options.get(src.predictor))).log
+            for key, src in tqdm(runs.items(), desc="simulating runs", unit="run")}
 
 
 def _dataset(args: argparse.Namespace) -> int:
     from delaycomp.sim.channel import parse_delay
 
     out_dir(args.out)
-    spec = load_toml(args.spec, DatasetSpec) if args.spec else DatasetSpec()
+    spec = load_dataset_spec(args.spec)
     parse_delay(args.delay)  # fail fast, before the runs are simulated
     predicted = sorted({s.predictor for _, s in spec.sources() if s.case == "predicted"})
     options = predictor_options(predicted, args.models, option="--spec predictor")

@@ -19,8 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "Stages are cached under OUT/cache: a second run reuses them, an "
                     "interrupted run resumes, a changed config reruns only what it touches.")
     p.add_argument("--profile", default="quick",
-                   help="quick (default, about 7 min on 2 idle cores, smaller networks) or paper "
-                        "(Table I networks, hours), or a profile TOML path")
+                   help="quick (default, about 8 min on 2 idle cores, smaller networks), "
+                        "broad (the same networks on the broad training data), paper (Table I "
+                        "networks, hours), or a profile TOML path")
     p.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     p.add_argument("--jobs", type=jobs, default=None, help="worker processes (default: cores)")
     p.add_argument("--tune", action="store_true", default=None,

@@ -12,18 +12,19 @@ The conventional prediction is kept too, as a baseline (``x_delayed`` is the del
 Protocol (:class:`DatasetSpec`, defaults):
 
 - Training: 100 s from each of operators 1, 2, 3: 300 s, about 3000 samples in all ("the
-  dataset acquired different path patterns"): operator 1 on track C from ``t = 3 s`` (start,
+  dataset acquired different path patterns"): operator 1 on track C from ``t = 0`` (start,
   first right turn), operator 2 on track C from ``t = 60 s`` (the left turn and the last right
-  turn), operator 3 on track B from ``t = 3 s`` (straight, right turns). A network only learns
+  turn), operator 3 on track B from ``t = 0`` (straight, right turns). A network only learns
   what its data shows: with one track per operator from the start only (A, B, C), no left turn
   of full strength was in the data and the networks failed on it in the open-loop study.
-  (The conventional predictor's features settle once its own output history covers the send
-  times of arriving samples, i.e. after about two delays: 2.6 s at 1.25 s.) With slices from
-  3 s the networks never see a start-up, and the run-time predictor covers the first window
-  (5 s after the first arrival) with the conventional prediction, though the first 6.5 s of a
-  run hold 86 % of the delayed signal's squared error of ``x_mv`` in the open-loop study (the
-  step from rest to cruising speed; mean over operators 1-5). Slices from ``t = 0`` (runs
-  from rest, below) teach the start-up; the README gives what that changes.
+  The two slices from ``t = 0`` are runs from rest (below), so the networks learn the start-up
+  and cover the first window themselves: the first 6.5 s of a run hold 86 % of the delayed
+  signal's squared error of ``x_mv`` in the open-loop study (the step from rest to cruising
+  speed; mean over operators 1-5). Until commit 3189465 these slices started at ``t = 3 s``
+  (after the conventional predictor's features settle, about two delays: 2.6 s at 1.25 s), the
+  networks never saw a start-up and the run-time predictor covered the first window (5 s after
+  the first arrival) with the conventional prediction; the packaged spec ``from_3s``
+  (:func:`load_dataset_spec`) keeps that protocol, the README gives what the change did.
 - Split: each training run is cut 70/30 in time order, first part training, last part
   validation (so validation covers all three operators and early stopping favours none).
 - Tests (three 30 s sets from operators not seen in training, from ``t = 40 s``, mid-track):
@@ -73,11 +74,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import Field, model_validator
 
-from delaycomp.config import ConfigError, StrictModel
+from delaycomp.config import ConfigError, StrictModel, load_toml, resolve_config
 from delaycomp.predict.conventional import FEATURE_NAMES, ConventionalPredictor
 from delaycomp.provenance import versions
 from delaycomp.signals import COUPLING_VARIABLES, REST_START_PACKETS, direction_of
 from delaycomp.sim.channel import DelaySpec, parse_delay
+from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim.replay import replay
 
 __all__ = [
@@ -87,6 +89,7 @@ __all__ = [
     "FEATURE_NAMES",
     "SourceSpec",
     "DatasetSpec",
+    "load_dataset_spec",
     "Normalisation",
     "Windows",
     "DelayedWindows",
@@ -151,7 +154,7 @@ class SourceSpec(StrictModel):
     seed : int
         Seed of the simulated run.
     start_s : float
-        Start of the slice in the run, s (leave the predictor's warm-up out: > two delays).
+        Start of the slice in the run, s (0: a run from rest, module docstring).
     duration_s : float
         Length of the slice, s.
     case : {"ideal", "delayed", "predicted"}
@@ -197,8 +200,18 @@ class SourceSpec(StrictModel):
         key = (self.operator, self.track, self.seed)
         return key if self.case == "ideal" else (*key, self.case, self.run_delay, self.predictor)
 
+    def episode_config(self, predictor_options: Mapping[str, Any] | None = None):
+        """The :class:`~delaycomp.sim.episode.EpisodeConfig` of this source's run;
+        ``predictor_options`` (e.g. a learned predictor's ``{"models": DIR}``) for a predicted
+        run."""
+        delayed = self.case != "ideal"
+        return EpisodeConfig.make(
+            delay=parse_delay(self.run_delay) if delayed else None, track=self.track,
+            operator=self.operator, case=self.case, seed=self.seed, predictor=self.predictor,
+            predictor_options=dict(predictor_options or {}))
 
-def _train(operator: str, track: str, start_s: float = 3.0) -> SourceSpec:
+
+def _train(operator: str, track: str, start_s: float = 0.0) -> SourceSpec:
     return SourceSpec(operator=operator, track=track, start_s=start_s, duration_s=100.0)
 
 
@@ -233,6 +246,15 @@ class DatasetSpec(StrictModel):
         return [("train", s) for s in self.train] + [
             (f"test{i + 1}", s) for i, s in enumerate(self.tests)
         ]
+
+
+def load_dataset_spec(name_or_path: str | Path | None) -> DatasetSpec:
+    """A data-set spec by packaged name (``configs/datasets/<name>.toml``: ``broad``,
+    ``from_3s``) or TOML path; ``None`` gives the paper protocol (:class:`DatasetSpec`'s
+    defaults)."""
+    if name_or_path is None:
+        return DatasetSpec()
+    return load_toml(resolve_config("datasets", name_or_path), DatasetSpec)
 
 
 class Normalisation(StrictModel):

@@ -11,6 +11,7 @@ what they show); tables are stored as JSON (types kept) and as CSV (for people).
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -22,7 +23,7 @@ import pyarrow.parquet as pq
 from delaycomp.evaluate.open_loop import OpenLoopRow, OpenLoopTable
 from delaycomp.evaluate.tables import write_csv
 
-__all__ = ["FigureFile", "IdealLogs", "TrainedModels", "TunedProfile", "Table2",
+__all__ = ["FigureFile", "RunLogs", "TrainedModels", "TunedProfile", "Table2",
            "OpenLoopResult", "ClosedLoopResult", "HeldOutResult", "TrackMaps"]
 
 _INDEX = "artefact.json"
@@ -51,31 +52,46 @@ def _read_index(folder: Path, kind: str) -> tuple[dict[str, Any], list[FigureFil
     return index, [FigureFile(Path(folder) / f["file"], f["about"]) for f in index["figures"]]
 
 
-def _run_name(key: tuple[str, str, int]) -> str:
-    operator, track, seed = key
-    return f"op{operator}_{track}_s{seed}"
+def _run_name(key: tuple) -> str:
+    """File stem of a run: ``op<operator>_<track>_s<seed>`` for an ideal run's key, with the
+    case, delay and predictor after it otherwise; characters a file name cannot hold (an
+    operator or track given by path) become ``-``."""
+    operator, track, seed, *rest = key
+    stem = "_".join([f"op{operator}", str(track), f"s{seed}", *map(str, rest)])
+    return re.sub(r"[^A-Za-z0-9_.+-]", "-", stem)
+
+
+def _run_key(listed: list) -> tuple:
+    """A run key as :class:`RunLogs` lists it in its index (JSON has no tuples)."""
+    operator, track, seed, *rest = listed
+    return (str(operator), str(track), int(seed), *rest)
 
 
 @dataclass
-class IdealLogs:
-    """Ideal-case runs: the 10 Hz log and summary of each ``(operator, track, seed)``."""
+class RunLogs:
+    """Simulated runs: the 10 Hz log and summary of each run, keyed as
+    :attr:`~delaycomp.data.datasets.SourceSpec.run_key` (``(operator, track, seed)`` for an
+    ideal run, ``(..., case, run_delay, predictor)`` for one under delay)."""
 
-    logs: dict[tuple[str, str, int], dict[str, np.ndarray]]
-    summaries: dict[tuple[str, str, int], dict[str, Any]]
+    logs: dict[tuple, dict[str, np.ndarray]]
+    summaries: dict[tuple, dict[str, Any]]
 
     def save(self, folder: Path) -> None:
-        for key, log in self.logs.items():
-            pq.write_table(pa.table(log), folder / f"{_run_name(key)}.parquet")
-        _write_index(folder, "ideal-logs", runs=[list(k) for k in self.logs],
+        names = [_run_name(k) for k in self.logs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"two runs share a file name among {sorted(names)}")
+        for name, log in zip(names, self.logs.values(), strict=True):
+            pq.write_table(pa.table(log), folder / f"{name}.parquet")
+        _write_index(folder, "run-logs", runs=[list(k) for k in self.logs], files=names,
                      summaries=[self.summaries[k] for k in self.logs])
 
     @classmethod
-    def load(cls, folder: Path) -> IdealLogs:
-        index, _ = _read_index(folder, "ideal-logs")
-        keys = [(str(o), str(t), int(s)) for o, t, s in index["runs"]]
+    def load(cls, folder: Path) -> RunLogs:
+        index, _ = _read_index(folder, "run-logs")
+        keys = [_run_key(k) for k in index["runs"]]
         logs = {}
-        for key in keys:
-            table = pq.read_table(Path(folder) / f"{_run_name(key)}.parquet")
+        for key, name in zip(keys, index["files"], strict=True):
+            table = pq.read_table(Path(folder) / f"{name}.parquet")
             logs[key] = {c: table[c].to_numpy() for c in table.column_names}
         return cls(logs, dict(zip(keys, index["summaries"], strict=True)))
 

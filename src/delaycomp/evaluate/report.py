@@ -350,6 +350,10 @@ def write_report(prof: Any, out: Path, stages: Sequence[StageResult], *, table2:
         doc.p("This profile trains smaller networks for fewer epochs than the paper's Table I "
               "to fit a 2-core machine in minutes; `delaycomp reproduce --profile paper` uses "
               "the paper's settings.")
+    doc.p("Training data: " + (f"data-set spec '{prof.dataset_spec}'" if prof.dataset_spec
+                               else "the paper protocol (300 s of ideal runs of operators 1-3, "
+                                    "two of its slices from rest)")
+          + f", replayed at {prof.dataset_delay} s; `delaycomp dataset` builds the same data.")
     doc.p("The platform is this package's open simulator (Wong-Reece wheel-soil model, "
           "skid-steer rover with FFC, simulated operators), not the paper's Vortex Studio and "
           "five people: agreement is expected in direction and rough size, not cell by cell.")

@@ -2,9 +2,12 @@
 
 Stages (each a folder under ``OUT/cache`` keyed by a hash of its inputs, :mod:`delaycomp.cache`):
 
-1. ``logs``: ideal-case simulator runs of every operator/track the data set and the open-loop
-   study need (Parquet logs).
-2. ``dataset``: the learned predictors' data set (DESIGN 3.10) from those logs.
+1. ``logs``: the simulator runs the data set and the open-loop study need (Parquet logs):
+   ideal runs for the paper protocol, also runs under delay when the profile's
+   ``dataset_spec`` names them (a predicted run with a learned predictor is refused: its models
+   are what the reproduction trains).
+2. ``dataset``: the learned predictors' data set (DESIGN 3.10) from those logs, by the
+   profile's ``dataset_spec`` (default: the paper protocol).
 3. ``tune`` (only with ``tune = true`` or ``--tune``): Bayesian optimisation of the PiLSTM's
    Table I row of each coupling variable, ``tune_trials`` finished trials each
    (:mod:`delaycomp.predict.tuning`; the studies live in ``OUT/cache/tune-<key>.db``, outside
@@ -40,13 +43,20 @@ from typing import Any
 from pydantic import Field
 
 from delaycomp.cache import StageCache, StageResult, stage_key
-from delaycomp.config import StrictModel, config_dir, load_toml, resolve_config, validate
+from delaycomp.config import (
+    ConfigError,
+    StrictModel,
+    config_dir,
+    load_toml,
+    resolve_config,
+    validate,
+)
 from delaycomp.evaluate.artefacts import (
     ClosedLoopResult,
     FigureFile,
     HeldOutResult,
-    IdealLogs,
     OpenLoopResult,
+    RunLogs,
     Table2,
     TrackMaps,
     TrainedModels,
@@ -73,6 +83,7 @@ class ReproduceProfile(StrictModel):
     description: str
     training_profile: str
     training_config: str | None = None  # profiles file (default: the packaged pilstm.toml)
+    dataset_spec: str | None = None  # configs/datasets/ name or file (default: paper protocol)
     model: list[ModelSpec] = Field(min_length=1)
     operators: list[str] = ["1", "2", "3", "4", "5"]
     dataset_delay: str = "1.25"
@@ -217,16 +228,29 @@ class Pipeline:
         return {m.name: self._key(train_stage(m.name)) for m in models}
 
     def _dataset_spec(self):
-        from delaycomp.data.datasets import DatasetSpec
+        from delaycomp.data.datasets import load_dataset_spec
 
-        return DatasetSpec()
+        spec = load_dataset_spec(self.profile.dataset_spec)
+        learned = sorted({s.predictor for _, s in spec.sources()
+                          if s.case == "predicted" and s.predictor != "conv"})
+        if learned:
+            raise ConfigError(f"dataset_spec {self.profile.dataset_spec}: predicted runs with "
+                              f"{', '.join(learned)} need trained models, which the "
+                              "reproduction trains on these data; build such a data set with "
+                              "`delaycomp dataset --spec ... --models DIR` instead")
+        return spec
 
-    def _ideal_runs(self) -> list[tuple[str, str, int]]:
-        spec = self._dataset_spec()
-        runs = {s.run_key for _, s in spec.sources()}
-        runs |= {(op, self.profile.open_loop_track, self.profile.seed)
-                 for op in self.profile.operators}
-        return sorted(runs)
+    def _runs(self) -> dict[tuple, Any]:
+        """The simulated runs the data set and the open-loop study need, by run key
+        (:attr:`~delaycomp.data.datasets.SourceSpec.run_key`): source specs."""
+        from delaycomp.data.datasets import SourceSpec
+
+        runs = {s.run_key: s for _, s in self._dataset_spec().sources()}
+        for op in self.profile.operators:  # the open-loop study's ideal runs (full length)
+            src = SourceSpec(operator=op, track=self.profile.open_loop_track,
+                             seed=self.profile.seed, start_s=0.0, duration_s=1.0)
+            runs.setdefault(src.run_key, src)
+        return dict(sorted(runs.items(), key=lambda kv: tuple(map(str, kv[0]))))
 
     def _learned_cases(self, learned: list[ModelSpec]) -> list:
         """Predicted cases of the trained ``learned`` models; the PiLSTM also as
@@ -246,22 +270,21 @@ class Pipeline:
         return self.artefacts[train_stage(model)].folder
 
     # -- stages ------------------------------------------------------------------------------
-    def logs(self) -> IdealLogs:
+    def logs(self) -> RunLogs:
         from delaycomp.evaluate.grid import run_grid
-        from delaycomp.sim.episode import EpisodeConfig
 
-        runs = self._ideal_runs()
+        runs = self._runs()
 
-        def build(folder: Path) -> IdealLogs:
-            configs = [EpisodeConfig.make(track=t, operator=o, case="ideal", seed=s)
-                       for o, t, s in runs]
-            results = run_grid(configs, jobs=self.jobs, keep_logs=True, desc="ideal runs",
+        def build(folder: Path) -> RunLogs:
+            configs = [src.episode_config() for src in runs.values()]
+            results = run_grid(configs, jobs=self.jobs, keep_logs=True, desc="runs",
                                scheduler=self.scheduler)
-            return IdealLogs({k: r.log for k, (_, r) in zip(runs, results, strict=True)},
-                             {k: s for k, (s, _) in zip(runs, results, strict=True)})
+            return RunLogs({k: r.log for k, (_, r) in zip(runs, results, strict=True)},
+                           {k: s for k, (s, _) in zip(runs, results, strict=True)})
 
-        return self._run("logs", {"runs": runs, "configs": _files_sha256(*SIMULATOR_CONFIGS)},
-                         build, IdealLogs)
+        return self._run("logs", {"runs": list(runs),
+                                  "configs": _files_sha256(*SIMULATOR_CONFIGS)},
+                         build, RunLogs)
 
     def track_maps(self) -> TrackMaps:
         """The tracks with the first operator's ideal path coloured by slip (one figure)."""

@@ -241,15 +241,15 @@ class Pipeline:
         return spec
 
     def _runs(self) -> dict[tuple, Any]:
-        """The simulated runs the data set and the open-loop study need, by run key
-        (:attr:`~delaycomp.data.datasets.SourceSpec.run_key`): source specs."""
-        from delaycomp.data.datasets import SourceSpec
+        """The episode config of every simulated run the data set and the open-loop study
+        need, by run key (:attr:`~delaycomp.data.datasets.SourceSpec.run_key`)."""
+        from delaycomp.sim.episode import EpisodeConfig
 
-        runs = {s.run_key: s for _, s in self._dataset_spec().sources()}
-        for op in self.profile.operators:  # the open-loop study's ideal runs (full length)
-            src = SourceSpec(operator=op, track=self.profile.open_loop_track,
-                             seed=self.profile.seed, start_s=0.0, duration_s=1.0)
-            runs.setdefault(src.run_key, src)
+        runs = {s.run_key: s.episode_config() for _, s in self._dataset_spec().sources()}
+        for op in self.profile.operators:  # the open-loop study's ideal runs
+            key = (op, self.profile.open_loop_track, self.profile.seed)
+            runs.setdefault(key, EpisodeConfig.make(track=key[1], operator=op, case="ideal",
+                                                    seed=key[2]))
         return dict(sorted(runs.items(), key=lambda kv: tuple(map(str, kv[0]))))
 
     def _learned_cases(self, learned: list[ModelSpec]) -> list:
@@ -276,8 +276,7 @@ class Pipeline:
         runs = self._runs()
 
         def build(folder: Path) -> RunLogs:
-            configs = [src.episode_config() for src in runs.values()]
-            results = run_grid(configs, jobs=self.jobs, keep_logs=True, desc="runs",
+            results = run_grid(list(runs.values()), jobs=self.jobs, keep_logs=True, desc="runs",
                                scheduler=self.scheduler)
             return RunLogs({k: r.log for k, (_, r) in zip(runs, results, strict=True)},
                            {k: s for k, (s, _) in zip(runs, results, strict=True)})

@@ -171,10 +171,14 @@ def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
         assert meta.architecture.depth == depth and meta.architecture.cell == cell
 
 
-def _spec_profile(tmp_path, spec_text: str):
+def _spec_profile(tmp_path, case_lines: str, tests: str = ""):
+    """A micro profile whose ``dataset_spec`` is one 20 s slice of operator 1 on track A under
+    1.25 s (``case_lines`` say which case) and ``tests``."""
     from delaycomp.evaluate.reproduce import load_reproduce_profile
 
-    (tmp_path / "spec.toml").write_text(spec_text)
+    (tmp_path / "spec.toml").write_text(
+        '[[train]]\noperator = "1"\ntrack = "A"\nstart_s = 0.0\nduration_s = 20.0\n'
+        f'run_delay = "1.25"\n{case_lines}\n{tests}')
     profile = write_profile(tmp_path, 1)
     profile.write_text(profile.read_text().replace(
         'operators = ["1", "4"]', f'operators = ["4"]\ndataset_spec = "{tmp_path / "spec.toml"}"'))
@@ -187,20 +191,8 @@ def test_a_dataset_spec_with_a_delayed_run_simulates_it_for_the_data(tmp_path):
     are that run's: its undelayed speed command is the delayed run's own, not an ideal run's."""
     from delaycomp.evaluate.reproduce import Pipeline
 
-    prof = _spec_profile(tmp_path, """
-[[train]]
-operator = "1"
-track = "A"
-start_s = 0.0
-duration_s = 20.0
-case = "delayed"
-run_delay = "1.25"
-[[tests]]
-operator = "4"
-track = "A"
-start_s = 10.0
-duration_s = 5.0
-""")
+    prof = _spec_profile(tmp_path, 'case = "delayed"', '[[tests]]\noperator = "4"\n'
+                         'track = "A"\nstart_s = 10.0\nduration_s = 5.0\n')
     pipe = Pipeline(prof, tmp_path / "out", jobs=2, log=lambda m: None)
     logs = pipe.logs().logs
     delayed = ("1", "A", 0, "delayed", "1.25", "conv")
@@ -217,15 +209,6 @@ def test_a_dataset_spec_with_a_learned_predicted_run_is_refused(tmp_path):
     from delaycomp.config import ConfigError
     from delaycomp.evaluate.reproduce import Pipeline
 
-    prof = _spec_profile(tmp_path, """
-[[train]]
-operator = "1"
-track = "A"
-start_s = 0.0
-duration_s = 20.0
-case = "predicted"
-run_delay = "1.25"
-predictor = "pilstm"
-""")
+    prof = _spec_profile(tmp_path, 'case = "predicted"\npredictor = "pilstm"')
     with pytest.raises(ConfigError, match="predicted runs with pilstm need trained models"):
         Pipeline(prof, tmp_path / "out", jobs=1, log=lambda m: None).logs()

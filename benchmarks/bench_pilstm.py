@@ -9,7 +9,8 @@ For each profile (``--profiles``; ``quick`` and ``paper`` of ``configs/pilstm.to
 - Tick latency: the four trained networks run as the run-time predictors (``make_predictor
   ("pilstm", ...)``, one episode) on one 10 Hz stream each; a tick is the four ``step`` calls
   together (what the loop spends on prediction per tick), timed over ``--ticks`` ticks after
-  the windows are full.
+  the windows are full; for each ``--inference`` mode (``window``: Algorithm 1's 50 windows a
+  tick; ``running``: one running state, :mod:`delaycomp.predict.learned`).
 - Batched: the same four predictors for ``--batch`` episodes (``make_batch_predictor``), time
   per tick divided by the number of episodes, against the one-episode figure.
 - Candidates: the network calls of one tick alone (four networks in turn, N = 1 and N =
@@ -27,7 +28,7 @@ a machine shared with other jobs (load average above the core count) that is clo
 one unloaded core would show.
 
 Usage: ``python benchmarks/bench_pilstm.py [--profiles quick paper] [--epochs 3] [--ticks 2000]
-[--batch 32] [--clock wall|cpu]``
+[--batch 32] [--clock wall|cpu] [--inference window running]``
 """
 
 from __future__ import annotations
@@ -84,15 +85,16 @@ def streams(n: int, ticks: int, seed: int = 0) -> dict[str, list[list[Sample | N
     return out
 
 
-def bench_ticks(models: Path, n: int, ticks: int) -> np.ndarray:
+def bench_ticks(models: Path, n: int, ticks: int, inference: str) -> np.ndarray:
     """Wall time (ms) of the four predictors' step per tick, for n episodes (n = 1: the
     per-episode predictors; else the batched ones)."""
     if n == 1:
-        single = {v: make_predictor("pilstm", v, models=models) for v in COUPLING_VARIABLES}
+        single = {v: make_predictor("pilstm", v, models=models, inference=inference)
+                  for v in COUPLING_VARIABLES}
         predictors = {v: (lambda now, s, p=p: p.step(float(now[0]), s[0]))
                       for v, p in single.items()}
     else:
-        batch = {v: make_batch_predictor("pilstm", v, n, models=models)
+        batch = {v: make_batch_predictor("pilstm", v, n, models=models, inference=inference)
                  for v in COUPLING_VARIABLES}
         predictors = {v: b.step for v, b in batch.items()}
     data = streams(n, ticks + WARM_TICKS)
@@ -137,16 +139,18 @@ def bench_candidates(models: Path, batch: int, reps: int = 300) -> dict[tuple[st
     return out
 
 
-def bench_closed_loop(models: Path) -> list[tuple[str, float, float]]:
-    """(label, simulated s, wall s) of closed-loop episodes with pilstm (twice) and conv."""
+def bench_closed_loop(models: Path, modes: list[str]) -> list[tuple[str, float, float]]:
+    """(label, simulated s, wall s) of closed-loop episodes with pilstm (the first one also
+    loading the networks, then once per inference mode) and conv."""
     from delaycomp.evaluate.episodes import run_episode
     from delaycomp.sim.channel import parse_delay
     from delaycomp.sim.episode import EpisodeConfig
 
     rows = []
-    for label, predictor, options in (("pilstm, first in process", "pilstm", {"models": models}),
-                                      ("pilstm", "pilstm", {"models": models}),
-                                      ("conv", "conv", {})):
+    runs = [("pilstm, first in process", "pilstm", {"models": models})]
+    runs += [(f"pilstm, {mode}", "pilstm", {"models": models, "inference": mode})
+             for mode in modes]
+    for label, predictor, options in (*runs, ("conv", "conv", {})):
         config = EpisodeConfig.make(track="C", operator="1", case="predicted",
                                     delay=parse_delay("1.25"), predictor=predictor,
                                     predictor_options=options)
@@ -171,16 +175,19 @@ def report_profile(name: str, dataset, args, folder: Path) -> None:
     for variable, sizes, n_params, first, per_epoch, full, _ in rows:
         print(f"| {variable} | {sizes} | {n_params} | {first:.2f} | {per_epoch:.2f} | "
               f"{full:.1f} |")
-    single = bench_ticks(folder, 1, args.ticks)
-    batched = bench_ticks(folder, args.batch, max(args.ticks // 10, 50))
     print("\n| four predictors per tick | p50 (ms) | p99 (ms) | max (ms) |")
     print("|---|---|---|---|")
-    print(f"| one episode | {percentiles(single)} |")
-    print(f"| {args.batch} episodes, whole tick | {percentiles(batched)} |")
-    per_episode = batched / args.batch
-    print(f"| {args.batch} episodes, per episode | {percentiles(per_episode)} |")
+    gains = []
+    for mode in args.inference:
+        single = bench_ticks(folder, 1, args.ticks, mode)
+        batched = bench_ticks(folder, args.batch, max(args.ticks // 10, 50), mode)
+        per_episode = batched / args.batch
+        print(f"| {mode}, one episode | {percentiles(single)} |")
+        print(f"| {mode}, {args.batch} episodes, whole tick | {percentiles(batched)} |")
+        print(f"| {mode}, {args.batch} episodes, per episode | {percentiles(per_episode)} |")
+        gains.append(f"{mode} {single.mean() / per_episode.mean():.1f}x")
     print(f"\nper-episode throughput, batched / one episode (mean tick times): "
-          f"{single.mean() / per_episode.mean():.1f}x")
+          f"{', '.join(gains)}")
     candidates = bench_candidates(folder, args.batch)
     print("\n| network calls of one tick (four networks) | N = 1 p50 (ms) | "
           f"N = {args.batch} p50 (ms) |\n|---|---|---|")
@@ -189,7 +196,7 @@ def report_profile(name: str, dataset, args, folder: Path) -> None:
     if name == "quick":
         print("\n| closed-loop episode (track C, 1.25 s) | simulated (s) | wall (s) | "
               "x real time |\n|---|---|---|---|")
-        for label, sim_s, wall_s in bench_closed_loop(folder):
+        for label, sim_s, wall_s in bench_closed_loop(folder, args.inference):
             print(f"| {label} | {sim_s:.1f} | {wall_s:.2f} | {sim_s / wall_s:.0f} |")
     print()
 
@@ -201,6 +208,8 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=2000, help="timed ticks, one episode")
     parser.add_argument("--batch", type=int, default=32, help="episodes of the batched run")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
+    parser.add_argument("--inference", nargs="+", choices=("window", "running"),
+                        default=["window", "running"], help="run-time inference modes timed")
     args = parser.parse_args()
     global clock
     clock = CLOCKS[args.clock]

@@ -234,3 +234,18 @@ def test_one_command_compares_delayed_conv_and_pilstm(tmp_path, capsys):
                      "A_op1_predicted-conv_1.25_s0", "A_op1_predicted-pilstm_1.25_s0"}
     config = json.loads((tmp_path / "out" / "A_op1_predicted-pilstm_1.25_s0.json").read_text())
     assert config["config"]["predictor_options"] == {"models": str(models)}
+
+
+def test_inference_running_reaches_the_learned_predictors_only(tmp_path, capsys):
+    models = write_models(tmp_path / "models")
+    code, _, err = run_cli(capsys, "simulate", "--track", "A", "--case", "predicted",
+                           "--predictor", "conv,pilstm", "--models", models, "--inference",
+                           "running", "--max-time", "8", "--no-plots", "--jobs", "1",
+                           "--out", tmp_path / "out")
+    assert code == 0, err
+    options = {p: json.loads((tmp_path / "out" / f"A_op1_predicted-{p}_1.25_s0.json")
+                             .read_text())["config"]["predictor_options"]
+               for p in ("conv", "pilstm")}
+    assert options == {"conv": {}, "pilstm": {"models": str(models), "inference": "running"}}
+    line = argparse_error(capsys, "simulate", "--inference", "fast", "--out", tmp_path / "o2")
+    assert "--inference" in line and "'fast'" in line

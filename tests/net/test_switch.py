@@ -38,6 +38,10 @@ def test_learned_is_offered_only_with_a_model_folder():
     assert with_models["conv"].options == {}  # conv takes no model folder
     gru = live_choices(config(predictor="gru", predictor_options={"models": "M"}))
     assert gru["learned"].registry == "gru"
+    running = live_choices(config(predictor="conv",
+                                  predictor_options={"models": "M", "inference": "running"}))
+    assert running["learned"].options == {"models": "M", "inference": "running"}
+    assert running["conv"].options == {}  # nor the learned predictors' inference mode
     assert [c["enabled"] for c in console_choices(config(predictor="conv"))] == [True, True,
                                                                                 False]
 

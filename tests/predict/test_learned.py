@@ -68,6 +68,35 @@ def test_matches_the_offline_network_and_falls_back_to_conv_before(models, log):
     assert np.all(learned.predicted[:first] == 0.0)
 
 
+def test_running_state_is_the_network_over_the_whole_sequence(models, log):
+    """``inference="running"``: the torch network run once over every row since the first
+    arrival (one state, never cleared), returned from the first full window on; conv before."""
+    folder, result = models
+    meta, horizon = result.meta, result.meta.horizon
+    running = replay(log["t_s"], log["f_ev"], "f_ev", "1.25",
+                     make_predictor("pilstm", "f_ev", models=folder, inference="running"), seed=0)
+    conv = replay(log["t_s"], log["f_ev"], "f_ev", "1.25", make_predictor("conv-paper", "f_ev"),
+                  seed=0)
+    first = DELAY_TICKS
+    x = torch.from_numpy(meta.normalisation.features(conv.features[first:])).float()
+    with torch.no_grad():
+        offline = meta.normalisation.target_inverse(result.model(x[None])[0].double().numpy())
+    ticks = np.arange(first + WINDOW - 1 + horizon, len(log["t_s"]))
+    np.testing.assert_allclose(running.predicted[ticks], offline[ticks - first - horizon],
+                               rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(running.predicted[:ticks[0]], conv.predicted[:ticks[0]])
+    # Not Algorithm 1: once the history is longer than a window the outputs differ.
+    window = replay(log["t_s"], log["f_ev"], "f_ev", "1.25",
+                    make_predictor("pilstm", "f_ev", models=folder), seed=0).predicted
+    assert not np.allclose(running.predicted[ticks[WINDOW:]], window[ticks[WINDOW:]],
+                           rtol=1e-5, atol=1e-7)
+
+
+def test_an_unknown_inference_mode_is_refused(models):
+    with pytest.raises(ValueError, match="inference must be one of window, running, got 'fast'"):
+        make_predictor("pilstm", "f_ev", models=models[0], inference="fast")
+
+
 def test_reset_forgets_the_window(models, log):
     folder, _ = models
     predictor = make_predictor("pilstm", "f_ev", models=folder)
@@ -150,6 +179,25 @@ def test_a_run_from_rest_is_predicted_by_the_network_from_the_first_sample(from_
     assert np.all(learned.predicted[:DELAY_TICKS] == 0.0)  # nothing arrived yet
 
 
+def test_a_running_state_from_rest_steps_over_the_rest_rows_first(from_rest):
+    """From rest, the running state has stepped over ``n - 1`` zero-feature rows before the
+    first sample, as the data set lays the run out: the network over that whole sequence."""
+    folder, result, dataset, log = from_rest
+    running = replay(log["t_s"], log["f_ev"], "f_ev", "1.25",
+                     make_predictor("pilstm", "f_ev", models=folder, inference="running"),
+                     seed=0)
+    conv = replay(log["t_s"], log["f_ev"], "f_ev", "1.25", make_predictor("conv-paper", "f_ev"),
+                  seed=0)
+    rows = np.vstack([np.zeros((19, 4)), conv.features[DELAY_TICKS:]])
+    norm = result.meta.normalisation
+    with torch.no_grad():
+        out = result.model(torch.from_numpy(norm.features(rows)).float()[None])[0]
+    offline = norm.target_inverse(out.double().numpy())
+    ticks = np.arange(DELAY_TICKS, len(log["t_s"]))
+    np.testing.assert_allclose(running.predicted[ticks], offline[19:], rtol=1e-5, atol=1e-7)
+    assert np.all(running.predicted[:DELAY_TICKS] == 0.0)
+
+
 @pytest.mark.parametrize("first_seq, warm_after", [(0, 0), (4, 0), (5, 19), (40, 19)])
 def test_only_the_links_first_packets_start_from_rest(from_rest, first_seq, warm_after):
     # First sample held: one of the link's first REST_START_PACKETS = 5 packets (the history
@@ -167,14 +215,16 @@ def test_only_the_links_first_packets_start_from_rest(from_rest, first_seq, warm
     assert not any(warm[:warm_after]) and all(warm[warm_after:])
 
 
-def test_a_batch_with_episodes_from_rest_equals_them_run_alone(from_rest):
+@pytest.mark.parametrize("inference", ["window", "running"])
+def test_a_batch_with_episodes_from_rest_equals_them_run_alone(from_rest, inference):
     from delaycomp.predict.batch import make_batch_predictor
 
     folder = from_rest[0]
     # Episode 0 from rest at once, 1 restarted (first sample held: packet 5), 2 from rest later.
     first_seq, first_tick = (0, 5, 0), (0, 0, 7)
-    batch = make_batch_predictor("pilstm", "f_ev", 3, models=folder)
-    alone = [make_predictor("pilstm", "f_ev", models=folder) for _ in range(3)]
+    batch = make_batch_predictor("pilstm", "f_ev", 3, models=folder, inference=inference)
+    alone = [make_predictor("pilstm", "f_ev", models=folder, inference=inference)
+             for _ in range(3)]
     for k in range(40):
         t = 1.3 + 0.1 * k
         samples = [None if k < first_tick[i] else

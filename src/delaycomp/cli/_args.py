@@ -6,7 +6,7 @@ import argparse
 import math
 
 __all__ = ["names", "seeds", "seed", "count", "delays", "delays_s", "jobs", "max_time",
-           "positive", "non_negative", "add_scheduler", "MAX_TIME_S", "MAX_SEEDS",
+           "positive", "non_negative", "add_scheduler", "add_inference", "MAX_TIME_S", "MAX_SEEDS",
            "MAX_DELAY_S"]
 
 #: Longest simulated time per run, s: four times the default of 900 s. The log is allocated for
@@ -90,6 +90,17 @@ def add_scheduler(parser: argparse.ArgumentParser) -> None:
                         help="Dask scheduler (tcp://HOST:8786): run the episodes on that "
                              "cluster instead of local processes; workers need this package "
                              "and the output folder at the same path")
+
+
+def add_inference(parser: argparse.ArgumentParser) -> None:
+    """``--inference window|running``: how the learned predictors run their networks."""
+    from delaycomp.predict.learned import INFERENCE_MODES
+
+    parser.add_argument("--inference", choices=INFERENCE_MODES, default="window",
+                        help="learned predictors: 'window' (Algorithm 1: each output from the "
+                             "last 50 rows, from a zero state; default) or 'running' (one "
+                             "recurrent state per run stepped once a tick: a fiftieth of the "
+                             "arithmetic, close but not equal)")
 
 
 def jobs(text: str) -> int:

@@ -51,8 +51,10 @@ def out_file(path: Path, option: str = "--out") -> Path:
 
 
 def predictor_options(names: Sequence[str], models: str | Path | None,
-                      option: str = "--predictor") -> dict[str, dict[str, Any]]:
-    """Options of each named predictor: ``{"models": DIR}`` for the learned ones, ``{}`` else.
+                      option: str = "--predictor",
+                      inference: str = "window") -> dict[str, dict[str, Any]]:
+    """Options of each named predictor: ``{"models": DIR}`` for the learned ones (and
+    ``"inference": "running"`` when asked for, ``--inference``), ``{}`` else.
 
     ``--models`` is accepted with any predictor and ignored by those that learn nothing, so one
     command can compare conventional and learned predictors. Each learned predictor is loaded
@@ -79,7 +81,9 @@ def predictor_options(names: Sequence[str], models: str | Path | None,
                           "(a folder written by `delaycomp train-all`)")
     if models is not None and learned and not Path(models).is_dir():
         raise InputError(f"--models {models}: no such folder")
+    learned_options = {"models": str(models)} | (
+        {} if inference == "window" else {"inference": inference})
     for name in learned:
         for variable in COUPLING_VARIABLES:
-            make_predictor(name, variable, models=models)
-    return {n: ({"models": str(models)} if n in MODEL_PREDICTORS else {}) for n in names}
+            make_predictor(name, variable, **learned_options)
+    return {n: (dict(learned_options) if n in MODEL_PREDICTORS else {}) for n in names}

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from delaycomp.cli._args import add_scheduler, delays_s, jobs, names, seed, seeds
+from delaycomp.cli._args import add_inference, add_scheduler, delays_s, jobs, names, seed, seeds
 from delaycomp.cli._checks import out_dir, predictor_options
 from delaycomp.config import ConfigError
 from delaycomp.provenance import versions
@@ -35,6 +35,7 @@ def _add_models(parser: argparse.ArgumentParser) -> None:
                         help="trained model folder(s) for learned predictors; with several "
                         "(e.g. one per training seed) each learned predictor runs once per "
                         "folder, pooled, and the intervals cover training too")
+    add_inference(parser)
 
 
 def _add_oracle(parser: argparse.ArgumentParser) -> None:
@@ -44,12 +45,13 @@ def _add_oracle(parser: argparse.ArgumentParser) -> None:
 
 
 def _predicted_cases(predictors: list[str], models: list[Path] | None,
-                     oracle: bool = False) -> list:
+                     oracle: bool = False, inference: str = "window") -> list:
     """A predicted case per predictor, a learned one once per models folder (its replicas share
     the label and are pooled); then the oracle case if asked for."""
     from delaycomp.evaluate.closed_loop import Case
 
-    options = [predictor_options(predictors, m, "--predictors") for m in models or [None]]
+    options = [predictor_options(predictors, m, "--predictors", inference)
+               for m in models or [None]]
     return [Case("predicted", p, opts[p]) for p in predictors
             for k, opts in enumerate(options) if k == 0 or opts[p]] + [Case("oracle")] * oracle
 
@@ -281,7 +283,7 @@ def _closed_loop(args: argparse.Namespace) -> int:
     if spec.kind == "none":
         raise ConfigError("--delay: the closed-loop study compares against a delay; got 'none'")
     cases = [Case("ideal"), Case("delayed"),
-             *_predicted_cases(args.predictors, args.models, args.oracle)]
+             *_predicted_cases(args.predictors, args.models, args.oracle, args.inference)]
     report = closed_loop_report(args.operators, args.track, cases, spec, args.seeds,
                                 jobs=args.jobs, out_dir=args.out, scheduler=args.scheduler)
     _write_json(args.out / "config.json", {
@@ -302,7 +304,7 @@ def _generalisation(args: argparse.Namespace) -> int:
     if any("{rtt}" in d for d in spec.delays) and not args.rtt_dir.is_dir():
         raise ConfigError(f"--rtt-dir {args.rtt_dir}: no such folder; the protocol's trace "
                           "delays need the round-trip traces (e.g. ../shared/data/rtt)")
-    cases = _predicted_cases(args.predictors, args.models, args.oracle)
+    cases = _predicted_cases(args.predictors, args.models, args.oracle, args.inference)
     result = run_generalisation(spec, cases, args.out, rtt_dir=args.rtt_dir, jobs=args.jobs,
                                 scheduler=args.scheduler)
     _write_json(args.out / "config.json", {
@@ -355,7 +357,7 @@ def _open_loop(args: argparse.Namespace) -> int:
     spec = parse_delay(args.delay)
     if spec.trace_path is not None:
         load_rtt_trace(spec.trace_path)
-    cases = _predicted_cases(args.predictors, args.models)
+    cases = _predicted_cases(args.predictors, args.models, inference=args.inference)
 
     def factory(case):
         return lambda variable: make_predictor(case.predictor, variable, **case.options)

@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from delaycomp.cli._args import add_inference
+
 __all__ = ["register"]
 
 
@@ -32,6 +34,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backward-delay", default=None, help="rover -> station delay (overrides)")
     p.add_argument("--predictor", default="conv", help="predictor of the predicted case")
     p.add_argument("--models", default=None, help="trained model folder (learned predictors)")
+    add_inference(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the sensors, operator, links")
     p.add_argument("--max-time", type=float, default=900.0, help="time limit, s")
     p.add_argument("--max-packet-age", type=float, default=10.0,
@@ -98,8 +101,16 @@ def _config(args: argparse.Namespace):
     return EpisodeConfig.make(track=args.track, operator=args.operator, case=args.case,
                               predictor=args.predictor, seed=args.seed,
                               max_time_s=args.max_time,
-                              predictor_options={"models": args.models} if args.models else {},
+                              predictor_options=_learned_options(args),
                               **kw)
+
+
+def _learned_options(args: argparse.Namespace) -> dict:
+    """``--models`` and a ``--inference`` other than the default, as predictor options."""
+    if not args.models:
+        return {}
+    return {"models": args.models} | ({"inference": args.inference}
+                                      if args.inference != "window" else {})
 
 
 def _open(args: argparse.Namespace, side: str):
@@ -197,7 +208,7 @@ def _forward(args: argparse.Namespace) -> list[str]:
     """The shared options, as the two programs take them."""
     out = []
     for name in ("track", "operator", "case", "delay", "forward_delay", "backward_delay",
-                 "predictor", "models", "seed", "max_time", "max_packet_age",
+                 "predictor", "models", "inference", "seed", "max_time", "max_packet_age",
                  "rt_priority"):
         value = getattr(args, name)
         if value is not None:

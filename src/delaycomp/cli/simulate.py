@@ -8,7 +8,7 @@ import itertools
 import json
 from pathlib import Path
 
-from delaycomp.cli._args import add_scheduler, delays, jobs, max_time, names, seeds
+from delaycomp.cli._args import add_inference, add_scheduler, delays, jobs, max_time, names, seeds
 from delaycomp.cli._checks import out_dir, predictor_options
 from delaycomp.config import ConfigError
 
@@ -34,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="predictor(s) for the predicted case (default conv)")
     p.add_argument("--models", type=Path, default=None,
                    help="trained model folder for learned predictors (ignored by the others)")
+    add_inference(p)
     p.add_argument("--seed", type=seeds, default=[0], help="seeds: 0 | 0,1,2 | 0-4")
     p.add_argument("--no-ffc", action="store_true", help="switch the slip compensator off")
     p.add_argument("--max-time", type=max_time, default=900.0,
@@ -53,8 +54,8 @@ def _configs(args: argparse.Namespace):
         if c not in CASES:
             raise ConfigError(f"--case: unknown case {c!r}; expected one of {sorted(CASES)}")
     specs = [parse_delay(d) for d in args.delay or ["1.25"]]
-    options = (predictor_options(args.predictor, args.models) if "predicted" in args.case
-               else {})
+    options = (predictor_options(args.predictor, args.models, inference=args.inference)
+               if "predicted" in args.case else {})
     configs = []
     for track, op, case, seed in itertools.product(args.track, args.operator, args.case,
                                                    args.seed):

@@ -281,7 +281,7 @@ class Pipeline:
             return RunLogs({k: r.log for k, (_, r) in zip(runs, results, strict=True)},
                            {k: s for k, (s, _) in zip(runs, results, strict=True)})
 
-        return self._run("logs", {"runs": list(runs), "artefact": "run-logs",
+        return self._run("logs", {"runs": list(runs),
                                   "configs": _files_sha256(*SIMULATOR_CONFIGS)},
                          build, RunLogs)
 

@@ -79,6 +79,10 @@ def _learned_name(config: EpisodeConfig) -> str:
     return config.predictor if config.predictor in PREDICTOR_CELLS else "pilstm"
 
 
+#: Predictor options of the learned predictors only (``--models``, ``--inference``).
+_LEARNED_OPTIONS = ("models", "inference")
+
+
 def _is_configured(config: EpisodeConfig) -> bool:
     """Whether the run's ``--predictor`` is none of none / conv / learned."""
     return config.predictor not in ("delayed", "conv", *PREDICTOR_CELLS)
@@ -88,17 +92,18 @@ def live_choices(config: EpisodeConfig) -> dict[str, Choice]:
     """The predictors a side started with ``config`` offers, by live name.
 
     The choice matching the run's ``--predictor`` takes its options; ``conv`` never takes
-    ``models`` (given for ``learned``), ``learned`` takes only ``models``.
+    ``models`` or ``inference`` (given for ``learned``), ``learned`` takes only those.
     """
     codes, opts = PREDICTOR_CODES, dict(config.predictor_options)
     own = config.predictor
-    conv = {k: v for k, v in opts.items() if k != "models"} if own == "conv" else {}
+    learned_opts = {k: v for k, v in opts.items() if k in _LEARNED_OPTIONS}
+    conv = {k: v for k, v in opts.items() if k not in _LEARNED_OPTIONS} if own == "conv" else {}
     choices = {"none": Choice("none", codes["none"], "delayed"),
                "conv": Choice("conv", codes["conv"], "conv", conv)}
     if "models" in opts or own in PREDICTOR_CELLS:  # without models the factory says so
         learned = _learned_name(config)
         choices["learned"] = Choice("learned", codes["learned"], learned,
-                                    opts if own == learned else {"models": opts["models"]})
+                                    opts if own == learned else learned_opts)
     if _is_configured(config):
         choices[own] = Choice(own, codes["configured"], own, opts)
     return choices

@@ -8,7 +8,8 @@ sizes and modification times, so making the predictors of every episode of a gri
 load per variable and process.
 
 :meth:`WindowNetwork.step` advances many windows of many episodes by one time step (the
-run-time predictors step all windows that contain the newest row at once, 50 per episode, see
+run-time predictors step all windows that contain the newest row at once, 50 per episode, or
+with ``inference = "running"`` one running state per episode, see
 :mod:`delaycomp.predict.learned`); :meth:`WindowNetwork.__call__` runs whole windows with it.
 Per recurrent layer and step:
 

@@ -13,15 +13,22 @@ Each 10 Hz tick, for each episode, :meth:`LearnedBatch.step`
 1. steps a conventional predictor (eq 11, with the checkpoint's gains, i.e. the ones that made
    the training data) on the same sample, which gives the four features
    ``[x(t-T), x_p(t-T), dx/dt(t-T), dx_p/dt(t-T)]`` exactly as in the data set;
-2. normalises them with the checkpoint's statistics and runs the network over the window of
-   the last ``n`` (50) such rows (:class:`~delaycomp.predict.inference.WindowNetwork`). The
-   ``n`` windows that contain the newest row (started 0 to ``n - 1`` rows ago, each from a
-   zero state) are stepped together, one network step per row for every window and episode
-   in one call per tick: the same arithmetic as running the newest window from its start
-   every tick, with one matrix-matrix product per layer and tick instead of ``n``
-   matrix-vector products. One running state stepped once per tick would be cheaper but not
-   the same: every window starts from a zero state (Algorithm 1), so the newest window's
-   output depends on its 50 rows only;
+2. normalises them with the checkpoint's statistics and runs the network
+   (:class:`~delaycomp.predict.inference.WindowNetwork`) in one of two ways, the option
+   ``inference``:
+
+   - ``"window"`` (default, Algorithm 1): over the window of the last ``n`` (50) such rows,
+     from a zero state. The ``n`` windows that contain the newest row (started 0 to ``n - 1``
+     rows ago) are stepped together, one network step per row for every window and episode in
+     one call per tick: the same arithmetic as running the newest window from its start every
+     tick, with one matrix-matrix product per layer and tick instead of ``n`` matrix-vector
+     products; the newest window's output depends on its 50 rows only;
+   - ``"running"``: one recurrent state per episode, started (zero, or at rest) with the
+     episode's first row and stepped once per row, never cleared: the torch network run over
+     the episode's whole sequence of rows, a fiftieth of the arithmetic. Not Algorithm 1 (the
+     output depends on all rows so far, not on the last 50 alone), but where the trained
+     network forgets within a window, as the quick networks do, the two agree closely (README,
+     "Running state");
 3. returns the denormalised prediction made for this tick: the network's output from the
    window that ended ``horizon`` ticks ago (the checkpoint's ``horizon``; default 0, the window
    ending now; 1 returns the previous tick's one-step-ahead prediction, eq 13 taken literally).
@@ -60,10 +67,13 @@ from delaycomp.predict.batch import (
 from delaycomp.predict.conventional import ConventionalPredictor
 from delaycomp.signals import REST_START_PACKETS, Sample, direction_of
 
-__all__ = ["LearnedBatch", "LearnedPredictor", "PREDICTOR_CELLS"]
+__all__ = ["LearnedBatch", "LearnedPredictor", "PREDICTOR_CELLS", "INFERENCE_MODES"]
 
 PREDICTOR_CELLS = {"pilstm": "lstm", "gru": "gru", "lstm_gru": "lstm_gru"}
 """Registered predictor name -> recurrent layer type its checkpoint must have."""
+
+INFERENCE_MODES = ("window", "running")
+"""How a learned predictor runs its network (module docstring, step 2)."""
 
 
 class LearnedBatch:
@@ -79,20 +89,29 @@ class LearnedBatch:
         Folder holding ``<variable>.safetensors`` and ``<variable>.json``.
     cell : {"lstm", "gru", "lstm_gru"}
         Layer type the checkpoint must have.
+    inference : {"window", "running"}
+        Windows of ``n`` rows from a zero state (Algorithm 1) or one running state per episode
+        (module docstring).
 
     Attributes
     ----------
     meta : CheckpointMeta
         The loaded checkpoint's metadata.
+    inference : str
+        The ``inference`` mode it runs.
     warm : ndarray of bool, shape (n,)
         Per episode: True once the returned value is the network's (False: conventional).
     """
 
     def __init__(self, variable: str, n: int, models: str | Path, *,
-                 cell: str = "lstm") -> None:
+                 cell: str = "lstm", inference: str = "window") -> None:
         from delaycomp.predict.inference import load_network
 
         direction_of(variable)
+        if inference not in INFERENCE_MODES:
+            raise ValueError(f"inference must be one of {', '.join(INFERENCE_MODES)}, got "
+                             f"{inference!r}")
+        self.inference = inference
         self.variable, self.n = variable, n
         self.network, self.meta = load_network(Path(models) / variable, variable=variable,
                                                cell=cell)
@@ -106,8 +125,10 @@ class LearnedBatch:
         # (mod window); each row advances all slots of its episode by one step, so the window
         # that started window - 1 rows ago ends with it. The slots of an episode without rows
         # yet are stepped along with the others (one call for the batch): each is cleared
-        # when its window starts, so what they held before never reaches an output.
-        self._state = self.network.zero_state(n, self.meta.window)
+        # when its window starts, so what they held before never reaches an output. A running
+        # state is one slot, cleared with the episode's first row only.
+        self._slots = self.meta.window if inference == "window" else 1
+        self._state = self.network.zero_state(n, self._slots)
         self._features = np.zeros((n, len(self._mean)))
         self._rows = [0] * n  # rows appended since the first sample (+ n - 1 from rest)
         self._rest_state: tuple[np.ndarray, np.ndarray] | None = None  # see _start_from_rest
@@ -144,8 +165,9 @@ class LearnedBatch:
                 features[i] = conv.features
         if not active:
             return out
-        self.network.clear(self._state, np.array(active),
-                           np.array([rows[i] % window for i in active]))
+        starts = active if self._slots == window else [i for i in active if rows[i] == 0]
+        self.network.clear(self._state, np.array(starts, dtype=int),
+                           np.array([rows[i] % self._slots for i in starts], dtype=int))
         y = self.network.step((features - self._mean) / self._std, self._state)
         mean, std = self._target
         for i in active:
@@ -153,7 +175,7 @@ class LearnedBatch:
             if rows[i] < window:
                 continue
             pending = self._pending[i]
-            pending.append(float(y[i, rows[i] % window]) * std + mean)
+            pending.append(float(y[i, rows[i] % self._slots]) * std + mean)
             if len(pending) > self.meta.horizon:
                 self.warm[i] = True
                 out[i] = pending.popleft()
@@ -161,7 +183,8 @@ class LearnedBatch:
 
     def _start_from_rest(self, i: int) -> None:
         """Episode ``i``'s windows as if ``n - 1`` rows of zero features (the system at rest)
-        came before its first: the window that ends with the next row has ``n - 1`` of them."""
+        came before its first: the window that ends with the next row has ``n - 1`` of them
+        (a running state: it has stepped over those ``n - 1`` rows)."""
         window = self.meta.window
         if self._rest_state is None:  # the same for every episode: computed once
             state = self.network.zero_state(1, window)
@@ -170,7 +193,8 @@ class LearnedBatch:
                 self.network.clear(state, np.array([0]), np.array([r]))
                 self.network.step(rest_row, state)
             self._rest_state = (state[0][:, 0].copy(), state[1][:, 0].copy())
-        self._state[0][:, i], self._state[1][:, i] = self._rest_state
+        slots = self._slots  # a running state is the window started n - 1 rows ago
+        self._state[0][:, i], self._state[1][:, i] = (s[:, :slots] for s in self._rest_state)
         self._rows[i] = window - 1
 
 
@@ -185,8 +209,9 @@ class LearnedPredictor:
         True once the returned value is the network's (False: conventional fallback).
     """
 
-    def __init__(self, variable: str, models: str | Path, *, cell: str = "lstm") -> None:
-        self._batch = LearnedBatch(variable, 1, models, cell=cell)
+    def __init__(self, variable: str, models: str | Path, *, cell: str = "lstm",
+                 inference: str = "window") -> None:
+        self._batch = LearnedBatch(variable, 1, models, cell=cell, inference=inference)
         self.variable, self.meta = variable, self._batch.meta
 
     @property
@@ -210,11 +235,15 @@ def _needs_models(name: str, variable: str, models: str | Path | None) -> str | 
 
 
 def _register(name: str, cell: str) -> None:
-    def make(variable: str, *, models: str | Path | None = None) -> LearnedPredictor:
-        return LearnedPredictor(variable, _needs_models(name, variable, models), cell=cell)
+    def make(variable: str, *, models: str | Path | None = None,
+             inference: str = "window") -> LearnedPredictor:
+        return LearnedPredictor(variable, _needs_models(name, variable, models), cell=cell,
+                                inference=inference)
 
-    def make_batch(variable: str, n: int, *, models: str | Path | None = None) -> LearnedBatch:
-        return LearnedBatch(variable, n, _needs_models(name, variable, models), cell=cell)
+    def make_batch(variable: str, n: int, *, models: str | Path | None = None,
+                   inference: str = "window") -> LearnedBatch:
+        return LearnedBatch(variable, n, _needs_models(name, variable, models), cell=cell,
+                            inference=inference)
 
     make.__doc__ = f"``{name}``: :class:`LearnedPredictor` with {cell} layers."
     make_batch.__doc__ = f"``{name}`` for n episodes: :class:`LearnedBatch` with {cell} layers."

@@ -39,14 +39,18 @@ def _models(variable: str, models: str | Path | None) -> str | Path:
 
 
 @register_predictor("robust-pilstm")
-def make_robust(variable: str, *, models: str | Path | None = None) -> CombinedPredictor:
+def make_robust(variable: str, *, models: str | Path | None = None,
+                inference: str = "window") -> CombinedPredictor:
     """``robust-pilstm`` of one episode: the PiLSTM of ``models`` combined with the delayed
-    value (:class:`~delaycomp.predict.combination.CombinedPredictor`)."""
-    return CombinedPredictor(LearnedPredictor(variable, _models(variable, models), cell="lstm"))
+    value (:class:`~delaycomp.predict.combination.CombinedPredictor`); ``inference`` as the
+    PiLSTM's (:class:`~delaycomp.predict.learned.LearnedBatch`)."""
+    return CombinedPredictor(LearnedPredictor(variable, _models(variable, models), cell="lstm",
+                                              inference=inference))
 
 
 @register_batch_predictor("robust-pilstm")
-def make_robust_batch(variable: str, n: int, *,
-                      models: str | Path | None = None) -> CombinationBatch:
+def make_robust_batch(variable: str, n: int, *, models: str | Path | None = None,
+                      inference: str = "window") -> CombinationBatch:
     """``robust-pilstm`` for n episodes: one network call per tick for all of them."""
-    return CombinationBatch(LearnedBatch(variable, n, _models(variable, models), cell="lstm"))
+    return CombinationBatch(LearnedBatch(variable, n, _models(variable, models), cell="lstm",
+                                         inference=inference))

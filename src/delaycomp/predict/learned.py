@@ -166,8 +166,9 @@ class LearnedBatch:
         if not active:
             return out
         starts = active if self._slots == window else [i for i in active if rows[i] == 0]
-        self.network.clear(self._state, np.array(starts, dtype=int),
-                           np.array([rows[i] % self._slots for i in starts], dtype=int))
+        if starts:
+            self.network.clear(self._state, np.array(starts),
+                               np.array([rows[i] % self._slots for i in starts]))
         y = self.network.step((features - self._mean) / self._std, self._state)
         mean, std = self._target
         for i in active:

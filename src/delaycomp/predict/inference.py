@@ -110,6 +110,34 @@ def _copy(dst, src):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
+def _lstm_update(g, cell, h):
+    """One LSTM cell from its gate sums ``g`` (``4 l``, bias included, torch's gate order
+    ``i, f, g, o``; overwritten): ``cell`` (``l``) updated in place, the new state into ``h``."""
+    units = cell.size
+    i, f, cand, o = g[:units], g[units:2 * units], g[2 * units:3 * units], g[3 * units:]
+    _sigmoid_all(g[:2 * units])
+    _sigmoid_all(o)
+    for j in range(units):
+        cell[j] = f[j] * cell[j] + i[j] * tanh_f32(cand[j])
+    for j in range(units):
+        h[j] = o[j] * tanh_f32(cell[j])
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
+def _gru_update(g, h):
+    """One GRU cell from its gate sums (columns ``r, z, n_x, n_h``, bias included;
+    overwritten): ``h' = (1 - z) n + z h`` with ``n = tanh(n_x + r n_h)`` (torch's ``nn.GRU``),
+    in place."""
+    units = h.size
+    r, u, n_x, n_h = g[:units], g[units:2 * units], g[2 * units:3 * units], g[3 * units:]
+    _sigmoid_all(g[:2 * units])
+    for j in range(units):
+        n_x[j] = tanh_f32(n_x[j] + r[j] * n_h[j])
+    for j in range(units):
+        h[j] = (_ONE - u[j]) * n_x[j] + u[j] * h[j]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
 def _lstm_cells(gates, bias, c, z, z_next, has_next):
     """LSTM state update of every window of a layer from its gate sums.
 
@@ -123,25 +151,17 @@ def _lstm_cells(gates, bias, c, z, z_next, has_next):
     for e in range(gates.shape[0]):
         b = bias[min(e, bias.shape[0] - 1)]
         for w in range(gates.shape[1]):
-            g, cell, h = gates[e, w], c[e, w], z[e, w, units:]
+            g, h = gates[e, w], z[e, w, units:]
             for j in range(4 * units):
                 g[j] += b[j]
-            i, f, cand, o = (g[:units], g[units:2 * units], g[2 * units:3 * units],
-                             g[3 * units:])
-            _sigmoid_all(g[:2 * units])
-            _sigmoid_all(o)
-            for j in range(units):
-                cell[j] = f[j] * cell[j] + i[j] * tanh_f32(cand[j])
-            for j in range(units):
-                h[j] = o[j] * tanh_f32(cell[j])
+            _lstm_update(g, c[e, w], h)
             if has_next:
                 _copy(z_next[e, w], h)
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
 def _gru_cells(gates, bias, c, z, z_next, has_next):
-    """GRU state update, as :func:`_lstm_cells` (``c`` unused); gate columns ``r, z, n_x,
-    n_h``: ``h' = (1 - z) n + z h`` with ``n = tanh(n_x + r n_h)`` (torch's ``nn.GRU``)."""
+    """GRU state update, as :func:`_lstm_cells` (``c`` unused; :func:`_gru_update`)."""
     units = c.shape[2]
     for e in range(gates.shape[0]):
         b = bias[min(e, bias.shape[0] - 1)]
@@ -149,15 +169,38 @@ def _gru_cells(gates, bias, c, z, z_next, has_next):
             g, h = gates[e, w], z[e, w, units:]
             for j in range(4 * units):
                 g[j] += b[j]
-            r, u, n_x, n_h = (g[:units], g[units:2 * units], g[2 * units:3 * units],
-                              g[3 * units:])
-            _sigmoid_all(g[:2 * units])
-            for j in range(units):
-                n_x[j] = tanh_f32(n_x[j] + r[j] * n_h[j])
-            for j in range(units):
-                h[j] = (_ONE - u[j]) * n_x[j] + u[j] * h[j]
+            _gru_update(g, h)
             if has_next:
                 _copy(z_next[e, w], h)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
+def _single_window_step(first_bias, weights, biases, is_lstm, z, c, gates):
+    """One step of every layer of one window per episode (a running state, ``W = 1``), in one
+    call: per episode and layer ``g = b + [x | h] @ W`` as a loop of row updates (fixed order:
+    an episode's numbers do not depend on the batch), then the cell.
+
+    ``first_bias`` ``(E, 4 l)``: the first layer's bias with its input part
+    (:func:`_input_bias`); ``weights`` ``(depth, 2 l, 4 l)``: each layer's ``[W_x; W_h]`` (the
+    first layer's input part is in ``first_bias``: its ``W_x`` rows are zero and skipped);
+    ``biases`` ``(depth, 4 l)`` (row 0 unused); ``is_lstm`` ``(depth,)``; state arrays as
+    :meth:`WindowNetwork.step`.
+    """
+    depth, units = c.shape[0], c.shape[3]
+    for e in range(z.shape[1]):
+        for i in range(depth):
+            g, zi, h = gates[i, e, 0], z[i, e, 0], z[i, e, 0, units:]
+            _copy(g, first_bias[e] if i == 0 else biases[i])
+            for k in range(units if i == 0 else 0, 2 * units):  # layer 0: its h part only
+                a, row = zi[k], weights[i, k]
+                for j in range(4 * units):
+                    g[j] += a * row[j]
+            if is_lstm[i]:
+                _lstm_update(g, c[i, e, 0], h)
+            else:
+                _gru_update(g, h)
+            if i + 1 < depth:
+                _copy(z[i + 1, e, 0], h)
 
 
 @njit(cache=True, error_model="numpy")
@@ -253,6 +296,15 @@ class WindowNetwork:
                 self._layers.append((cells, torch.from_numpy(gates), bias[None, :]))
         self._out = (model.dense_out.weight.detach().numpy()[0].astype(_F),
                      _F(model.dense_out.bias.item()))
+        # The same layers stacked for one window per episode (_single_window_step).
+        units = arch.units
+        self._stacked = (np.zeros((arch.depth, 2 * units, 4 * units), _F),
+                         np.zeros((arch.depth, 4 * units), _F),
+                         np.array([k == "lstm" for k in arch.layer_types()]))
+        for i, (_, w, b) in enumerate(self._layers):
+            self._stacked[0][i, 2 * units - w.shape[0]:] = w.numpy()
+            if b is not None:
+                self._stacked[1][i] = b[0]
 
     def zero_state(self, n_episodes: int, n_windows: int) -> tuple:
         """``(z, c, gates, views)`` at the start of ``n_windows`` windows of each of
@@ -303,6 +355,9 @@ class WindowNetwork:
             torch.set_num_threads(1)
         z, c, gates, views = state
         bias = _input_bias(x, *self._dense, self._relu, *self._first)
+        if z.shape[2] == 1:  # one window per episode: every layer in one call
+            _single_window_step(bias, *self._stacked, z, c, gates)
+            return _output(z[-1], *self._out)
         last = len(self._layers) - 1
         for i, (cells, w, b) in enumerate(self._layers):
             for z_e, gates_e in views[i]:

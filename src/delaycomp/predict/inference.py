@@ -20,6 +20,12 @@ Per recurrent layer and step:
   kept apart as torch does), which writes the new hidden state both where this layer's next
   product reads it and where the next layer's product reads its input: no copies.
 
+With one window per episode (a running state, or :meth:`WindowNetwork.__call__`) the products
+are matrix-vector ones, too small for a BLAS call to pay: one numba call then steps every layer
+(:func:`_single_window_step`, row updates in a fixed order, the same cell code): a tick of the
+four quick-size predictors in running mode takes 0.18 ms (p50) against 0.27 ms with two calls
+a layer.
+
 Sigmoids are ``(1 + tanh(x / 2)) / 2`` (exact identity, the halving exact in floating point)
 and ``tanh`` is a clamped rational function, :func:`tanh_f32`, in straight-line float32
 arithmetic (numba's ``error_model="numpy"``: no zero-division branch; of the fast-math flags

@@ -22,9 +22,10 @@ Per recurrent layer and step:
 
 With one window per episode (a running state, or :meth:`WindowNetwork.__call__`) the products
 are matrix-vector ones, too small for a BLAS call to pay: one numba call then steps every layer
-(:func:`_single_window_step`, row updates in a fixed order, the same cell code): a tick of the
-four quick-size predictors in running mode takes 0.18 ms (p50) against 0.27 ms with two calls
-a layer.
+(:func:`_single_window_tick`: the input layer, :func:`_single_window_step` with row updates in
+a fixed order and the same cell code, the output layer), without torch: a tick of the four
+quick-size predictors in running mode takes 0.16 ms (p50) against 0.27 ms with two calls a
+layer.
 
 Sigmoids are ``(1 + tanh(x / 2)) / 2`` (exact identity, the halving exact in floating point)
 and ``tanh`` is a clamped rational function, :func:`tanh_f32`, in straight-line float32
@@ -38,8 +39,9 @@ One thread: the products are far too small to gain from threads, and with torch'
 (one OpenMP thread per core) a run in the main process (``--jobs 1``, the real-time runtime, a
 replay) on a busy machine spent its time in spinning MKL threads (an open-loop study took over
 12 minutes instead of seconds at load 6). :meth:`WindowNetwork.step` therefore sets torch's
-intra-op threads of the process to 1 (and re-asserts it each step, 0.2 us); worker processes
-of a grid have one thread anyway. Training sets its own thread count and restores it after.
+intra-op threads of the process to 1 (and re-asserts it each step that calls torch, 0.2 us);
+worker processes of a grid have one thread anyway. Training sets its own thread count and
+restores it after.
 
 Choice of engine, measured on the 2-core reference machine (shared; CPU time of one
 network's step of the 50 windows of one episode, quick sizes 32/2/32;
@@ -256,6 +258,15 @@ def _output(z, w_out, b_out):
     return y
 
 
+@njit(cache=True, error_model="numpy")
+def _single_window_tick(x, w_dense, b_dense, relu, w_first, b_first, weights, biases, is_lstm,
+                        z, c, gates, w_out, b_out):
+    """:func:`_input_bias`, :func:`_single_window_step` and :func:`_output` in one call."""
+    bias = _input_bias(x, w_dense, b_dense, relu, w_first, b_first)
+    _single_window_step(bias, weights, biases, is_lstm, z, c, gates)
+    return _output(z[z.shape[0] - 1], w_out, b_out)
+
+
 def _gate_matrices(layer, kind: str) -> tuple[np.ndarray, np.ndarray]:
     """``[W_x; W_h]`` ``(K + l, 4 l)`` and bias ``(4 l,)`` of a torch LSTM / GRU layer in
     the gate columns the cell kernels read (GRU: ``r, z, n_x, n_h``; its two zero blocks cost
@@ -355,15 +366,15 @@ class WindowNetwork:
         ndarray, shape (E, W)
             Output of each window at this step (normalised), float32.
         """
+        z, c, gates, views = state
+        if z.shape[2] == 1:  # one window per episode: the whole step in one call, no torch
+            return _single_window_tick(x, *self._dense, self._relu, *self._first,
+                                       *self._stacked, z, c, gates, *self._out)
+        bias = _input_bias(x, *self._dense, self._relu, *self._first)
         import torch
 
         if torch.get_num_threads() != 1:  # see "One thread" in the module docstring
             torch.set_num_threads(1)
-        z, c, gates, views = state
-        bias = _input_bias(x, *self._dense, self._relu, *self._first)
-        if z.shape[2] == 1:  # one window per episode: every layer in one call
-            _single_window_step(bias, *self._stacked, z, c, gates)
-            return _output(z[-1], *self._out)
         last = len(self._layers) - 1
         for i, (cells, w, b) in enumerate(self._layers):
             for z_e, gates_e in views[i]:

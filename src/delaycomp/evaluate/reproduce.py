@@ -229,10 +229,11 @@ class Pipeline:
 
     def _dataset_spec(self):
         from delaycomp.data.datasets import load_dataset_spec
+        from delaycomp.predict.robust import MODEL_PREDICTORS
 
         spec = load_dataset_spec(self.profile.dataset_spec)
         learned = sorted({s.predictor for _, s in spec.sources()
-                          if s.case == "predicted" and s.predictor != "conv"})
+                          if s.case == "predicted" and s.predictor in MODEL_PREDICTORS})
         if learned:
             raise ConfigError(f"dataset_spec {self.profile.dataset_spec}: predicted runs with "
                               f"{', '.join(learned)} need trained models, which the "

@@ -17,8 +17,9 @@ PACKAGE = Path(delaycomp.__file__).parent
 LAYERS = (
     ("delaycomp", "signals", "config", "provenance", "cache"),
     ("sim",),
-    ("predict.base", "predict.baselines", "predict.conventional", "predict.guards",
-     "predict.networks", "predict.physics", "predict.wrappers"),
+    ("predict.base", "predict.baselines", "predict.batch", "predict.conventional",
+     "predict._eq11_kernel", "predict.guards", "predict.networks", "predict.physics",
+     "predict.wrappers"),
     ("data",),
     ("predict",),
     ("evaluate",),

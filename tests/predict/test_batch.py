@@ -12,6 +12,7 @@ from delaycomp.predict.batch import (
     StaleGuardBatch,
     make_batch_predictor,
 )
+from delaycomp.predict.conventional import ConvBatch
 from delaycomp.predict.learned import PREDICTOR_CELLS, LearnedBatch
 from delaycomp.predict.training import (
     TrainingProfile,
@@ -140,10 +141,12 @@ def test_reset_all_and_a_fresh_batch_agree(models):
     np.testing.assert_array_equal(again, first)
 
 
-@pytest.mark.parametrize("name", ["conv", "delayed"])
-def test_generic_batch_wraps_single_predictors(name):
+@pytest.mark.parametrize(("name", "kind"), [("conv", ConvBatch), ("conv-paper", ConvBatch),
+                                           ("delayed", PredictorBatch)])
+def test_batches_of_the_model_free_predictors_equal_single_ones(name, kind):
+    """``conv`` has its own batch (one kernel call a tick), ``delayed`` the generic one."""
     batch = make_batch_predictor(name, "x_mv", N_EPISODES)
-    assert isinstance(batch, PredictorBatch) and batch.n == N_EPISODES
+    assert isinstance(getattr(batch, "inner", batch), kind) and batch.n == N_EPISODES
     singles = [make_predictor(name, "x_mv") for _ in range(N_EPISODES)]
     streams = sample_streams(3, N_EPISODES, TICKS)
     got, want, _ = run_both(batch, singles, streams, resets=[(30, 4)])

@@ -11,6 +11,7 @@ import pytest
 from delaycomp.config import ConfigError
 from delaycomp.predict.conventional import (
     FEATURE_NAMES,
+    ConvBatch,
     ConventionalPredictor,
     conv_defaults,
     eq11_rhs,
@@ -199,7 +200,7 @@ def test_loss_reorder_duplicates_keep_it_bounded(variable):
     assert error.max() < 0.5
     assert error[-1000:].max() < 2 * error[:1000].max() + 0.05  # no growth over the run
     # the own-output history stays within 2 * history_s of ticks (trimmed in chunks)
-    assert len(p._times) <= 2 * 10.0 / 0.1 + 1
+    assert p.history_length <= 2 * 10.0 / 0.1 + 1
 
 
 def test_history_trimming_does_not_change_the_output():
@@ -209,6 +210,32 @@ def test_history_trimming_does_not_change_the_output():
     short = drive_link(ConventionalPredictor("x_mv", history_s=3.0), x, spec, 2, n)
     long = drive_link(ConventionalPredictor("x_mv", history_s=600.0), x, spec, 2, n)
     assert np.array_equal(short, long)
+
+
+def test_a_batch_steps_each_episode_as_its_own_predictor():
+    """Episodes on different links (one restarted mid-run) over 150 s: each episode's outputs,
+    features and send times equal a single predictor's on its samples, bit for bit, also after
+    the own-output history outgrew its first allocation (60 s of 10 Hz ticks kept)."""
+    n, ticks, specs = 3, 1500, ("1.25", "1.0+-0.25,loss=0.2,reorder_s=0.3", "0.4,duplicate=0.3")
+    x = [smooth_signal(ticks, seed=i) for i in range(n)]
+    links = [(Link(parse_delay(spec), i), Receiver()) for i, spec in enumerate(specs)]
+    batch, singles = ConvBatch("f_ev", n, alpha=0.3), [ConventionalPredictor("f_ev", alpha=0.3)
+                                                        for _ in range(n)]
+    for k in range(ticks):
+        t, samples = 0.1 * k, []
+        for i, (link, rx) in enumerate(links):
+            link.send(t, {"f_ev": x[i][k]})
+            rx.receive(t, link.deliver(t))
+            samples.append(rx.sample("f_ev"))
+        if k == 700:
+            batch.reset(1)
+            singles[1].reset()
+        got = batch.step(np.full(n, t), samples)
+        for i, single in enumerate(singles):
+            assert got[i] == single.step(t, samples[i])
+            assert tuple(batch.features[i]) == single.features
+            np.testing.assert_array_equal(batch.send_times_s[i], single.send_times_s)
+    assert (batch.history_length > 600).all() and np.any(got != 0.0)
 
 
 def test_out_of_order_and_duplicate_samples_are_ignored():

@@ -33,6 +33,7 @@ __all__ = [
     "make_batch_predictor",
     "check_step_inputs",
     "episode_indices",
+    "sample_arrays",
 ]
 
 
@@ -110,6 +111,27 @@ def check_step_inputs(n: int, now_s: np.ndarray, samples: Sequence[Sample | None
     return times
 
 
+def sample_arrays(samples: Sequence[Sample | None], out: np.ndarray | None = None) -> np.ndarray:
+    """Each episode's newest received sample as a row ``(send_time_s, value, seq)``, shape
+    ``(n, 3)`` float64 (``seq`` exact up to 2**53), ``(nan, nan, -1)`` where it is ``None``:
+    the form the numba kernels of the batched predictors read. Written into ``out`` if given
+    (a buffer the caller reuses every tick)."""
+    n = len(samples)
+    out = np.empty((n, 3)) if out is None else out
+    if n == 1:  # a single-episode predictor's tick: three stores, no lists
+        sample = samples[0]
+        if sample is None:
+            out[0, 0] = out[0, 1] = np.nan
+            out[0, 2] = -1.0
+        else:
+            out[0, 0], out[0, 1], out[0, 2] = sample.send_time_s, sample.value, sample.seq
+        return out
+    out[:, 0] = [np.nan if s is None else s.send_time_s for s in samples]
+    out[:, 1] = [np.nan if s is None else s.value for s in samples]
+    out[:, 2] = [-1.0 if s is None else s.seq for s in samples]
+    return out
+
+
 class PredictorBatch:
     """``n`` independent per-episode predictors behind the :class:`BatchPredictor` contract.
 
@@ -164,12 +186,14 @@ class StaleGuardBatch(Wrapper):
 
     def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
         times = check_step_inputs(self.n, now_s, samples)
-        held = np.array([s is not None and t - s.send_time_s > self.max_age_s
-                         for t, s in zip(times, samples, strict=True)])
-        for i in np.flatnonzero(self._stale & ~held):  # fresh again: start over
-            self.inner.reset(int(i))
+        sent = np.array([np.nan if s is None else s.send_time_s for s in samples])
+        held = times - sent > self.max_age_s  # False without a sample (nan)
+        if self._stale.any():
+            for i in np.flatnonzero(self._stale & ~held):  # fresh again: start over
+                self.inner.reset(int(i))
         self._stale = held
         out = self.inner.step(times, samples)
-        for i in np.flatnonzero(held):
-            out[i] = samples[i].value
+        if held.any():
+            for i in np.flatnonzero(held):
+                out[i] = samples[i].value
         return out

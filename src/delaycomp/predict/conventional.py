@@ -39,16 +39,23 @@ predictor read them from a ``conv`` instance stepped on the same samples.
 
 from __future__ import annotations
 
-import bisect
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any, Literal, TypeVar
 
+import numpy as np
 from pydantic import Field
 
 from delaycomp.config import ConfigError, StrictModel, load_toml, packaged_config, validate
+from delaycomp.predict import _eq11_kernel
 from delaycomp.predict.base import register_predictor
-from delaycomp.predict.baselines import ReceivedSignal
+from delaycomp.predict.batch import (
+    check_step_inputs,
+    episode_indices,
+    register_batch_predictor,
+    sample_arrays,
+)
 from delaycomp.predict.guards import GuardParams
 from delaycomp.signals import Sample, direction_of
 
@@ -61,6 +68,7 @@ __all__ = [
     "paper_conventional",
     "eq11_rhs",
     "stability_limit_s",
+    "ConvBatch",
     "ConventionalPredictor",
 ]
 
@@ -176,9 +184,104 @@ def stability_limit_s(alpha: float, beta: float) -> float:
     return (math.pi / 2 + math.asin(alpha)) * math.sqrt(1.0 - alpha * alpha) / beta
 
 
+class ConvBatch:
+    """Eq 11 (discretisation: module docstring) for ``n`` episodes stepped together.
+
+    One numba call per tick for all episodes (:mod:`delaycomp.predict._eq11_kernel`), whose
+    arithmetic is that of the formulas in the module docstring in float64, each episode's
+    numbers independent of the batch. Registered as the batched ``conv`` and ``conv-paper``
+    (:func:`~delaycomp.predict.batch.make_batch_predictor`); :class:`ConventionalPredictor` is a
+    batch of one.
+
+    Parameters
+    ----------
+    variable : str
+        ``x_mv``, ``x_mw`` (forward gains) or ``f_ev``, ``f_ew`` (backward gains).
+    n : int
+        Number of episodes.
+    gains, alpha, beta, forward, backward, history_s
+        As :class:`ConventionalPredictor`.
+
+    Attributes
+    ----------
+    features : ndarray, shape (n, 4)
+        Each episode's ``(x(t-T), x_p(t-T), dx/dt(t-T), dx_p/dt(t-T))`` used by its last step
+        (zeros before its first sample), see :data:`FEATURE_NAMES`; a view of the state, updated
+        in place by every step.
+    """
+
+    def __init__(
+        self,
+        variable: str,
+        n: int = 1,
+        *,
+        gains: Gains = "tuned",
+        alpha: float | None = None,
+        beta: float | None = None,
+        forward: dict | None = None,
+        backward: dict | None = None,
+        history_s: float = 60.0,
+    ) -> None:
+        a, b = conv_gains(variable, gains, alpha=alpha, beta=beta, forward=forward,
+                          backward=backward)
+        params = validate(ConvParams, {"alpha": a, "beta": b},
+                          f"conv predictor options for {variable}")
+        if not history_s > 0.0:
+            raise ValueError(f"history_s must be > 0 s, got {history_s}")
+        self.variable, self.n = variable, int(n)
+        self.alpha, self.beta = params.alpha, params.beta
+        self.history_s = float(history_s)
+        self._state = _eq11_kernel.zero_state(self.n, 256)
+        self._out, self._samples = np.zeros(self.n), np.empty((self.n, 3))
+
+    @property
+    def features(self) -> np.ndarray:
+        return self._state[0][:, _eq11_kernel.FEATURES]
+
+    @property
+    def rate(self) -> np.ndarray:
+        """Each episode's ``dx_p/dt`` applied in its last step (:func:`eq11_rhs` of
+        :attr:`features`), shape ``(n,)``."""
+        return self._state[0][:, _eq11_kernel.RATE]
+
+    @property
+    def send_times_s(self) -> np.ndarray:
+        """Each episode's ``(s_{n-1}, s_n)``: send times of the two samples :attr:`features`
+        come from, s (``t - T = s_n``; nan before the first and second sample), ``(n, 2)``."""
+        return self._state[0][:, _eq11_kernel.SEND_TIMES]
+
+    @property
+    def history_length(self) -> np.ndarray:
+        """Each episode's number of own-output ticks kept, ``(n,)``."""
+        istate = self._state[1]
+        return istate[:, _eq11_kernel.END] - istate[:, _eq11_kernel.START]
+
+    def reset(self, index: int | None = None) -> None:
+        fresh = _eq11_kernel.zero_state(1, 1)
+        for i in episode_indices(self.n, index):
+            self._state[0][i], self._state[1][i] = fresh[0][0], fresh[1][0]
+
+    def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
+        times = check_step_inputs(self.n, now_s, samples)
+        return self.step_arrays(times, sample_arrays(samples, self._samples)).copy()
+
+    def step_arrays(self, now_s: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """:meth:`step` on ``now_s`` ``(n,)`` and the samples as
+        :func:`~delaycomp.predict.batch.sample_arrays` gives them; returns the estimates in an
+        array the next step overwrites."""
+        while _eq11_kernel.eq11_tick(now_s, samples, self.alpha, self.beta, self.history_s,
+                                     *self._state, self._out) == _eq11_kernel.NEEDS_ROOM:
+            fstate, istate, history_t, history_x = self._state
+            room = history_t.shape[1]
+            self._state = (fstate, istate, *(np.pad(h, ((0, 0), (0, room))) for h in
+                                             (history_t, history_x)))
+        return self._out
+
+
 @register_predictor("conv")
 class ConventionalPredictor:
-    """Model-free predictor of eq 11 for one coupling variable (discretisation: module doc).
+    """Model-free predictor of eq 11 for one coupling variable (discretisation: module doc):
+    a :class:`ConvBatch` of one.
 
     Parameters
     ----------
@@ -194,96 +297,55 @@ class ConventionalPredictor:
         :func:`conv_gains`).
     history_s : float
         How far back the own-output history reaches, s; must exceed the largest delay.
-
-    Attributes
-    ----------
-    features : tuple of 4 float
-        ``(x(t-T), x_p(t-T), dx/dt(t-T), dx_p/dt(t-T))`` used by the last step (zeros before
-        the first sample), see :data:`FEATURE_NAMES`.
-    rate : float
-        ``dx_p/dt`` applied in the last step (:func:`eq11_rhs` of :attr:`features`).
-    send_times_s : tuple of 2 float
-        ``(s_{n-1}, s_n)``: send times of the two samples :attr:`features` come from, s
-        (``t - T = s_n``; nan before the first and second sample).
     """
 
-    def __init__(
-        self,
-        variable: str,
-        *,
-        gains: Gains = "tuned",
-        alpha: float | None = None,
-        beta: float | None = None,
-        forward: dict | None = None,
-        backward: dict | None = None,
-        history_s: float = 60.0,
-    ) -> None:
-        a, b = conv_gains(variable, gains, alpha=alpha, beta=beta, forward=forward,
-                          backward=backward)
-        params = validate(ConvParams, {"alpha": a, "beta": b},
-                          f"conv predictor options for {variable}")
-        if not history_s > 0.0:
-            raise ValueError(f"history_s must be > 0 s, got {history_s}")
-        self.variable = variable
-        self.alpha, self.beta = params.alpha, params.beta
-        self.history_s = float(history_s)
-        self._signal = ReceivedSignal()
-        self.reset()
+    def __init__(self, variable: str, **options: Any) -> None:
+        self._batch = ConvBatch(variable, 1, **options)
+        self.variable, self.alpha, self.beta = variable, self._batch.alpha, self._batch.beta
+        self.history_s = self._batch.history_s
+        self._now = np.zeros(1)
+
+    @property
+    def features(self) -> tuple[float, float, float, float]:
+        """``(x(t-T), x_p(t-T), dx/dt(t-T), dx_p/dt(t-T))`` used by the last step (zeros before
+        the first sample), see :data:`FEATURE_NAMES`."""
+        return tuple(self._batch.features[0].tolist())
+
+    @property
+    def rate(self) -> float:
+        """``dx_p/dt`` applied in the last step (:func:`eq11_rhs` of :attr:`features`)."""
+        return float(self._batch.rate[0])
+
+    @property
+    def send_times_s(self) -> tuple[float, float]:
+        """``(s_{n-1}, s_n)``: send times of the two samples :attr:`features` come from, s
+        (``t - T = s_n``; nan before the first and second sample)."""
+        return tuple(self._batch.send_times_s[0].tolist())
+
+    @property
+    def history_length(self) -> int:
+        """Number of own-output ticks kept (at most about ``2 history_s`` of them)."""
+        return int(self._batch.history_length[0])
 
     def reset(self) -> None:
-        self._signal.reset()
-        self._times: list[float] = []  # tick times, s, increasing
-        self._outputs: list[float] = []  # x_p at those times
-        self.features: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-        self.rate = 0.0
-        self.send_times_s: tuple[float, float] = (math.nan, math.nan)
-
-    def _x_p_at(self, t_s: float) -> float:
-        """Own output trajectory at ``t_s``: linear between ticks, clamped at both ends."""
-        times, outputs = self._times, self._outputs
-        i = bisect.bisect_right(times, t_s)
-        if i == 0:
-            return outputs[0]
-        if i == len(times):
-            return outputs[-1]
-        t0, t1 = times[i - 1], times[i]
-        return outputs[i - 1] + (outputs[i] - outputs[i - 1]) * (t_s - t0) / (t1 - t0)
-
-    def _record(self, now_s: float, x_p: float) -> None:
-        self._times.append(now_s)
-        self._outputs.append(x_p)
-        if self._times[0] < now_s - 2.0 * self.history_s:  # trim in chunks: amortised O(1)
-            i = bisect.bisect_left(self._times, now_s - self.history_s)
-            del self._times[:i], self._outputs[:i]
+        self._batch.reset()
 
     def step(self, now_s: float, sample: Sample | None) -> float:
-        signal = self._signal
-        if signal.update(sample):
-            latest = signal.latest
-            if not self._times:  # first sample: start the trajectory at the received value
-                self.features = (latest.value, latest.value, 0.0, 0.0)
-                self.send_times_s = (math.nan, latest.send_time_s)
-                self._record(now_s, latest.value)
-                return latest.value
-            previous = signal.previous  # set: the first sample started the trajectory
-            x_p = self._x_p_at(latest.send_time_s)
-            dx_p = (x_p - self._x_p_at(previous.send_time_s)) / (
-                latest.send_time_s - previous.send_time_s
-            )
-            self.features = (latest.value, x_p, signal.slope, dx_p)
-            self.send_times_s = (previous.send_time_s, latest.send_time_s)
-            self.rate = eq11_rhs(*self.features, self.alpha, self.beta)
-        if not self._times:
-            return 0.0
-        x_p = self._outputs[-1]
-        h = now_s - self._times[-1]
-        if h > 0.0:
-            x_p += h * self.rate
-            self._record(now_s, x_p)
-        return x_p
+        batch = self._batch
+        self._now[0] = now_s
+        return float(batch.step_arrays(self._now, sample_arrays((sample,), batch._samples))[0])
 
 
 @register_predictor("conv-paper")
 def paper_conventional(variable: str, **options) -> ConventionalPredictor:
     """``conv`` with the paper's gains (Section V) instead of the tuned ones."""
     return ConventionalPredictor(variable, gains="paper", **options)
+
+
+register_batch_predictor("conv")(ConvBatch)
+
+
+@register_batch_predictor("conv-paper")
+def paper_conventional_batch(variable: str, n: int, **options) -> ConvBatch:
+    """``conv-paper`` for ``n`` episodes."""
+    return ConvBatch(variable, n, gains="paper", **options)

@@ -182,6 +182,33 @@ def _gru_cells(gates, bias, c, z, z_next, has_next):
                 _copy(z_next[e, w], h)
 
 
+def _add_rows_py(g, a, w, first):
+    """``g += a[first:] @ w[first:]`` as row updates in a fixed order: ``g[j]`` gets ``a[k]
+    w[k, j]`` added for ``k`` ascending, whatever the batch. Four rows a pass over ``g`` (the
+    same additions in the same order as one row a pass, with a quarter of the loads and stores
+    of ``g``: 1.6 times faster at the quick sizes)."""
+    k, rows = first, a.size
+    while k + 4 <= rows:
+        a0, a1, a2, a3 = a[k], a[k + 1], a[k + 2], a[k + 3]
+        w0, w1, w2, w3 = w[k], w[k + 1], w[k + 2], w[k + 3]
+        for j in range(g.size):
+            g[j] = (((g[j] + a0 * w0[j]) + a1 * w1[j]) + a2 * w2[j]) + a3 * w3[j]
+        k += 4
+    while k < rows:
+        a0, w0 = a[k], w[k]
+        for j in range(g.size):
+            g[j] += a0 * w0[j]
+        k += 1
+
+
+# One source, compiled twice: products rounded apart (the input layer, as it always was) and
+# fused multiply-adds (the recurrent layers' row updates). Not cached themselves: numba's cache
+# keys a function by its source, not its flags, so the two would share one entry; they are
+# compiled into their cached callers.
+_add_rows = njit(error_model="numpy")(_add_rows_py)
+_add_rows_fused = njit(error_model="numpy", fastmath=_FMA)(_add_rows_py)
+
+
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
 def _single_window_step(first_bias, weights, biases, is_lstm, z, c, gates):
     """One step of every layer of one window per episode (a running state, ``W = 1``), in one
@@ -199,10 +226,7 @@ def _single_window_step(first_bias, weights, biases, is_lstm, z, c, gates):
         for i in range(depth):
             g, zi, h = gates[i, e, 0], z[i, e, 0], z[i, e, 0, units:]
             _copy(g, first_bias[e] if i == 0 else biases[i])
-            for k in range(units if i == 0 else 0, 2 * units):  # layer 0: its h part only
-                a, row = zi[k], weights[i, k]
-                for j in range(4 * units):
-                    g[j] += a * row[j]
+            _add_rows_fused(g, zi, weights[i], units if i == 0 else 0)  # layer 0: h part only
             if is_lstm[i]:
                 _lstm_update(g, c[i, e, 0], h)
             else:
@@ -227,9 +251,7 @@ def _input_bias(x, w_dense, b_dense, relu, w_first, b_first):
         for j in range(a.size):
             a[j] = max(a[j], _F(0.0)) if relu else tanh_f32(a[j])
         out[e] = b_first
-        for i in range(a.size):
-            for j in range(out.shape[1]):
-                out[e, j] += a[i] * w_first[i, j]
+        _add_rows(out[e], a, w_first, 0)
     return out
 
 

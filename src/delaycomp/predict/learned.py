@@ -52,19 +52,20 @@ the predictor registry does for every run) stays cheap for runs that use other p
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from delaycomp.predict.base import register_predictor
 from delaycomp.predict.batch import (
     check_step_inputs,
     episode_indices,
     register_batch_predictor,
+    sample_arrays,
 )
-from delaycomp.predict.conventional import ConventionalPredictor
+from delaycomp.predict.conventional import ConvBatch
 from delaycomp.signals import REST_START_PACKETS, Sample, direction_of
 
 __all__ = ["LearnedBatch", "LearnedPredictor", "PREDICTOR_CELLS", "INFERENCE_MODES"]
@@ -115,11 +116,10 @@ class LearnedBatch:
         self.variable, self.n = variable, n
         self.network, self.meta = load_network(Path(models) / variable, variable=variable,
                                                cell=cell)
-        self._conv = [ConventionalPredictor(variable, alpha=self.meta.alpha, beta=self.meta.beta)
-                      for _ in range(n)]
+        self._conv = ConvBatch(variable, n, alpha=self.meta.alpha, beta=self.meta.beta)
         norm = self.meta.normalisation
-        self._mean, self._std = np.asarray(norm.feature_mean), np.asarray(norm.feature_std)
-        self._target = (norm.target_mean, norm.target_std)
+        self._scales = np.array([norm.feature_mean, norm.feature_std,
+                                 [norm.target_mean, norm.target_std, 0.0, 0.0]])
         # Window slots: slot s of episode i (index [:, i, s] of the state arrays) holds the
         # recurrent state of the window that started when that episode's row count was s
         # (mod window); each row advances all slots of its episode by one step, so the window
@@ -129,10 +129,14 @@ class LearnedBatch:
         # state is one slot, cleared with the episode's first row only.
         self._slots = self.meta.window if inference == "window" else 1
         self._state = self.network.zero_state(n, self._slots)
-        self._features = np.zeros((n, len(self._mean)))
-        self._rows = [0] * n  # rows appended since the first sample (+ n - 1 from rest)
-        self._rest_state: tuple[np.ndarray, np.ndarray] | None = None  # see _start_from_rest
-        self._pending: list[deque[float]] = [deque() for _ in range(n)]
+        self._rest = self._rest_state() if self.meta.warm_up == "rest" else None
+        self._samples, self._x = np.empty((n, 3)), np.empty((n, len(norm.feature_mean)))
+        # Per episode: rows appended since the first sample (+ n - 1 from rest), whether it
+        # appends one this tick, and the network's outputs not yet returned (a ring of
+        # horizon + 1, with the count of outputs pushed into it).
+        self._rows, self._active = np.zeros(n, np.int64), np.zeros(n, np.bool_)
+        self._pending = np.zeros((n, self.meta.horizon + 1))
+        self._pushed = np.zeros(n, np.int64)
         self.warm = np.zeros(n, dtype=bool)
 
     @property
@@ -140,63 +144,85 @@ class LearnedBatch:
         """The newest input row of each episode, shape ``(n, 4)``, before normalisation
         (:data:`~delaycomp.predict.conventional.FEATURE_NAMES`; an episode's last row until it
         has a new one)."""
-        return self._features
+        return self._conv.features
 
     def reset(self, index: int | None = None) -> None:
+        self._conv.reset(index)
         for i in episode_indices(self.n, index):
-            self._conv[i].reset()
-            self._rows[i] = 0
-            self._pending[i].clear()
+            self._rows[i] = self._pushed[i] = 0
             self.warm[i] = False
 
     def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
         times = check_step_inputs(self.n, now_s, samples)
-        out = np.empty(self.n)
-        window, rows, features = self.meta.window, self._rows, self._features
-        active = []
-        for i, (conv, sample) in enumerate(zip(self._conv, samples, strict=True)):
-            out[i] = conv.step(float(times[i]), sample)
-            if rows[i] == 0 and sample is not None and sample.seq < REST_START_PACKETS \
-                    and self.meta.warm_up == "rest":
-                self._start_from_rest(i)
-            # A row per tick from the first sample on (repeated samples included), as in the data.
-            if sample is not None or rows[i] > 0:
-                active.append(i)
-                features[i] = conv.features
-        if not active:
+        samples = sample_arrays(samples, self._samples)
+        out = self._conv.step_arrays(times, samples).copy()
+        z, c = self._state[:2]
+        rest = (None, None) if self._rest is None else self._rest
+        if not _start_rows(samples, self._conv.features, self._scales, self._slots,
+                           self.meta.window, rest[0], rest[1], z, c, self._rows, self._active,
+                           self._x):
             return out
-        starts = active if self._slots == window else [i for i in active if rows[i] == 0]
-        if starts:
-            self.network.clear(self._state, np.array(starts),
-                               np.array([rows[i] % self._slots for i in starts]))
-        y = self.network.step((features - self._mean) / self._std, self._state)
-        mean, std = self._target
-        for i in active:
-            rows[i] += 1
-            if rows[i] < window:
-                continue
-            pending = self._pending[i]
-            pending.append(float(y[i, rows[i] % self._slots]) * std + mean)
-            if len(pending) > self.meta.horizon:
-                self.warm[i] = True
-                out[i] = pending.popleft()
+        y = self.network.step(self._x, self._state)
+        _emit(y, self._active, self._rows, self._slots, self.meta.window, self._scales,
+              self._pending, self._pushed, out, self.warm)
         return out
 
-    def _start_from_rest(self, i: int) -> None:
-        """Episode ``i``'s windows as if ``n - 1`` rows of zero features (the system at rest)
-        came before its first: the window that ends with the next row has ``n - 1`` of them
-        (a running state: it has stepped over those ``n - 1`` rows)."""
+    def _rest_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state of one episode's slots after ``n - 1`` rows of zero features (the system
+        at rest) came before its first: the window that ends with the next row has ``n - 1``
+        of them (a running state: it has stepped over those ``n - 1`` rows); ``(z, c)`` of
+        shapes ``(depth, slots, ...)``."""
         window = self.meta.window
-        if self._rest_state is None:  # the same for every episode: computed once
-            state = self.network.zero_state(1, window)
-            rest_row = ((0.0 - self._mean) / self._std)[None, :]
-            for r in range(window - 1):
-                self.network.clear(state, np.array([0]), np.array([r]))
-                self.network.step(rest_row, state)
-            self._rest_state = (state[0][:, 0].copy(), state[1][:, 0].copy())
-        slots = self._slots  # a running state is the window started n - 1 rows ago
-        self._state[0][:, i], self._state[1][:, i] = (s[:, :slots] for s in self._rest_state)
-        self._rows[i] = window - 1
+        state = self.network.zero_state(1, window)
+        rest_row = ((0.0 - self._scales[0]) / self._scales[1])[None, :]
+        for r in range(window - 1):
+            self.network.clear(state, np.array([0]), np.array([r]))
+            self.network.step(rest_row, state)
+        return state[0][:, 0, :self._slots].copy(), state[1][:, 0, :self._slots].copy()
+
+
+@njit(cache=True)
+def _start_rows(samples, features, scales, slots, window, rest_z, rest_c, z, c, rows, active, x):
+    """Before the network step: per episode, whether it appends a row this tick (``active``:
+    from its first sample on, repeated samples included, as in the data), a start from rest
+    (``rest_z`` is None: the checkpoint has none), the clearing of the slot whose window
+    starts with this row, and the normalised row ``x``. Returns whether any episode is active.
+    """
+    any_active = False
+    for i in range(rows.size):
+        present = samples[i, 2] >= 0
+        if rest_z is not None:
+            if rows[i] == 0 and present and samples[i, 2] < REST_START_PACKETS:
+                z[:, i], c[:, i] = rest_z, rest_c
+                rows[i] = window - 1
+        active[i] = present or rows[i] > 0
+        any_active |= active[i]
+        if active[i] and (slots == window or rows[i] == 0):
+            z[:, i, rows[i] % slots, z.shape[3] - c.shape[3]:] = 0.0
+            c[:, i, rows[i] % slots] = 0.0
+        for j in range(x.shape[1]):
+            x[i, j] = (features[i, j] - scales[0, j]) / scales[1, j]
+    return any_active
+
+
+@njit(cache=True)
+def _emit(y, active, rows, slots, window, scales, pending, pushed, out, warm):
+    """After the network step: each active episode's row count advanced, the output of its
+    window that ended now (once it is full) denormalised and queued, and the output queued
+    ``horizon`` rows ago (the ring ``pending`` holds ``horizon + 1``) put into ``out``."""
+    ring = pending.shape[1]
+    for i in range(rows.size):
+        if not active[i]:
+            continue
+        rows[i] += 1
+        if rows[i] < window:
+            continue
+        pending[i, pushed[i] % ring] = np.float64(y[i, rows[i] % slots]) * scales[2, 1] \
+            + scales[2, 0]
+        pushed[i] += 1
+        if pushed[i] >= ring:
+            warm[i] = True
+            out[i] = pending[i, (pushed[i] - ring) % ring]
 
 
 class LearnedPredictor:

@@ -176,3 +176,15 @@ def test_predictors_of_one_checkpoint_share_one_network_until_it_changes(models)
     stat = os.stat(folder / "f_ev.json")
     os.utime(folder / "f_ev.json", ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
     assert make_batch_predictor("gru", "f_ev", 1, models=folder).network is not a.network
+
+
+def test_sample_arrays_lay_out_send_time_value_and_sequence():
+    from delaycomp.predict.batch import sample_arrays
+
+    rows = sample_arrays([Sample(3, 0.25, 1.5, 2.75), None])
+    np.testing.assert_array_equal(rows[0], [1.5, 0.25, 3.0])
+    assert np.isnan(rows[1, :2]).all() and rows[1, 2] == -1.0
+    out = np.zeros((1, 3))
+    assert sample_arrays([None], out) is out and out[0, 2] == -1.0
+    sample_arrays([Sample(7, -1.0, 0.5, 0.6)], out)
+    np.testing.assert_array_equal(out[0], [0.5, -1.0, 7.0])

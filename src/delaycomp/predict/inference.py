@@ -23,9 +23,10 @@ Per recurrent layer and step:
 With one window per episode (a running state, or :meth:`WindowNetwork.__call__`) the products
 are matrix-vector ones, too small for a BLAS call to pay: one numba call then steps every layer
 (:func:`_single_window_tick`: the input layer, :func:`_single_window_step` with row updates in
-a fixed order and the same cell code, the output layer), without torch: a tick of the four
-quick-size predictors in running mode takes 0.16 ms (p50) against 0.27 ms with two calls a
-layer.
+a fixed order, four rows a pass (:func:`_add_rows_py`), and the same cell code, the output
+layer), without torch: a tick of the four quick-size predictors in running mode, the
+conventional predictor and the bookkeeping of :mod:`delaycomp.predict.learned` included, takes
+0.095 ms (p50; 0.27 ms with two calls a layer and the bookkeeping in Python).
 
 Sigmoids are ``(1 + tanh(x / 2)) / 2`` (exact identity, the halving exact in floating point)
 and ``tanh`` is a clamped rational function, :func:`tanh_f32`, in straight-line float32

@@ -42,10 +42,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numba import njit
 from pydantic import Field
 
 from delaycomp.config import StrictModel
-from delaycomp.predict.batch import PredictorBatch, check_step_inputs, episode_indices
+from delaycomp.predict.batch import (
+    PredictorBatch,
+    check_step_inputs,
+    episode_indices,
+    sample_arrays,
+)
 from delaycomp.predict.wrappers import Wrapper, packaged_section
 from delaycomp.signals import Sample
 
@@ -104,17 +110,82 @@ def combination_weight(s_pp: np.ndarray, s_hh: np.ndarray, s_ph: np.ndarray,
     ndarray
         ``w`` in ``[0, 1]``.
     """
+    arrays = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in
+                                   (s_pp, s_hh, s_ph, count, prior_mass)))
+    out = np.empty(arrays[0].shape)
+    _weights(*(a.ravel() for a in arrays), params.prior_weight, out.reshape(-1))
+    return out
+
+
+@njit(cache=True)
+def _weight(s_pp, s_hh, s_ph, count, prior_mass, prior_weight):
+    """:func:`combination_weight` of one set of moments."""
     spread = s_pp + s_hh - 2.0 * s_ph  # E[(e_h - e_p)^2] >= 0
     tiny = 1e-12 * (s_pp + s_hh) + 1e-300
-    best = np.where(spread > tiny, (s_hh - s_ph) / np.maximum(spread, tiny), 0.5)
-    best = np.clip(best, 0.0, 1.0)
+    best = (s_hh - s_ph) / max(spread, tiny) if spread > tiny else 0.5
+    best = min(max(best, 0.0), 1.0)
     total = count + prior_mass
-    return np.where(total > 0.0, (count * best + prior_mass * params.prior_weight)
-                    / np.maximum(total, 1e-300), params.prior_weight)
+    if total > 0.0:
+        return (count * best + prior_mass * prior_weight) / max(total, 1e-300)
+    return prior_weight
+
+
+@njit(cache=True)
+def _weights(s_pp, s_hh, s_ph, count, prior_mass, prior_weight, out):
+    for i in range(out.size):
+        out[i] = _weight(s_pp[i], s_hh[i], s_ph[i], count[i], prior_mass[i], prior_weight)
+
+
+@njit(cache=True)
+def _score(samples, last_send, time, estimate, hold, moments, count, prior_mass, weight,
+           memory_s, prior_weight):
+    """Per episode: a newly arrived sample scores the estimate and the hold made for its send
+    time (if one was made within half a tick of it) into the error moments, which are first
+    discounted by ``exp(-gap / memory_s)`` (exponentially weighted means; the count is the
+    sum of the weights, the prior's mass is forgotten alike; the first sample has nothing older
+    to discount: its infinite gap would wipe the prior); then the episode's weight."""
+    for i in range(weight.size):
+        send, value = samples[i, 0], samples[i, 1]
+        if samples[i, 2] >= 0 and send > last_send[i]:
+            gap = send - last_send[i]
+            last_send[i] = send
+            j, nearest = 0, np.inf
+            for k in range(time.shape[1]):  # first of the nearest (as np.argmin)
+                if abs(time[i, k] - send) < nearest:
+                    j, nearest = k, abs(time[i, k] - send)
+            if nearest <= 0.5 * _DT_S:
+                e_p, e_h = estimate[i, j] - value, hold[i, j] - value
+                keep = math.exp(-gap / memory_s) if math.isfinite(gap) else 1.0
+                prior = keep * count[i]
+                count[i] = prior + 1.0
+                prior_mass[i] *= keep
+                m = moments[i]
+                m[0] = (prior * m[0] + e_p * e_p) / count[i]
+                m[1] = (prior * m[1] + e_h * e_h) / count[i]
+                m[2] = (prior * m[2] + e_p * e_h) / count[i]
+        weight[i] = _weight(moments[i, 0], moments[i, 1], moments[i, 2], count[i],
+                            prior_mass[i], prior_weight)
+
+
+@njit(cache=True)
+def _remember_and_combine(now_s, samples, estimate_now, weight, time, estimate, hold, head,
+                          out):
+    """Keep this tick's estimate and hold (0 before any sample) for scoring; ``out`` gets
+    ``w x_hat + (1 - w) x_del``."""
+    for i in range(weight.size):
+        held = samples[i, 1] if samples[i, 2] >= 0 else 0.0
+        k = head[i]
+        time[i, k], estimate[i, k], hold[i, k] = now_s[i], estimate_now[i], held
+        head[i] = (k + 1) % time.shape[1]
+        out[i] = weight[i] * estimate_now[i] + (1.0 - weight[i]) * held
 
 
 class CombinationBatch(Wrapper):
     """A batch predictor combined with the delayed value, for ``n`` episodes (module docstring).
+
+    Each tick is two numba calls for all episodes around the inner batch's step (the scores
+    and weights, then the blend and the estimates kept for scoring), float64 arithmetic in the
+    order of the formulas, each episode's numbers independent of the batch.
 
     Parameters
     ----------
@@ -142,6 +213,7 @@ class CombinationBatch(Wrapper):
         self._count = np.zeros(self.n)
         self._prior_mass = np.full(self.n, self.params.prior_samples)
         self._last_send = np.full(self.n, -np.inf)
+        self._samples = np.empty((self.n, 3))
         self.weight = np.full(self.n, self.params.prior_weight)
 
     def reset(self, index: int | None = None) -> None:
@@ -157,41 +229,15 @@ class CombinationBatch(Wrapper):
 
     def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
         times = check_step_inputs(self.n, now_s, samples)
-        for i, sample in enumerate(samples):
-            if sample is not None and sample.send_time_s > self._last_send[i]:
-                self._score(i, sample)
-        self.weight = combination_weight(*self._moments.T, self._count, self._prior_mass,
-                                         self.params)
-        estimate = self.inner.step(times, samples)
-        hold = np.array([0.0 if s is None else s.value for s in samples])
-        self._remember(times, estimate, hold)
-        return self.weight * estimate + (1.0 - self.weight) * hold
-
-    def _score(self, i: int, sample: Sample) -> None:
-        """Update episode ``i``'s error moments with a newly arrived ``sample``."""
-        gap = sample.send_time_s - self._last_send[i]
-        self._last_send[i] = sample.send_time_s
-        j = int(np.argmin(np.abs(self._time[i] - sample.send_time_s)))
-        if abs(self._time[i, j] - sample.send_time_s) > 0.5 * _DT_S:
-            return  # no estimate was made for that instant (start of the run)
-        e_p = self._estimate[i, j] - sample.value
-        e_h = self._hold[i, j] - sample.value
-        # The first sample has nothing older to discount (its infinite gap would wipe the prior).
-        keep = math.exp(-gap / self.params.memory_s) if math.isfinite(gap) else 1.0
-        # Exponentially weighted means: each older sample's weight decays by exp(-age/memory);
-        # the count is the sum of the weights (at most about memory_s / dt).
-        prior = keep * self._count[i]
-        self._count[i] = prior + 1.0
-        self._prior_mass[i] *= keep
-        self._moments[i] = (prior * self._moments[i]
-                            + np.array([e_p * e_p, e_h * e_h, e_p * e_h])) / self._count[i]
-
-    def _remember(self, times: np.ndarray, estimate: np.ndarray, hold: np.ndarray) -> None:
-        rows = np.arange(self.n)
-        self._time[rows, self._head] = times
-        self._estimate[rows, self._head] = estimate
-        self._hold[rows, self._head] = hold
-        self._head = (self._head + 1) % self._slots
+        rows = sample_arrays(samples, self._samples)
+        _score(rows, self._last_send, self._time, self._estimate, self._hold, self._moments,
+               self._count, self._prior_mass, self.weight, self.params.memory_s,
+               self.params.prior_weight)
+        estimate = np.asarray(self.inner.step(times, samples), dtype=float)
+        out = np.empty(self.n)
+        _remember_and_combine(times, rows, estimate, self.weight, self._time, self._estimate,
+                              self._hold, self._head, out)
+        return out
 
 
 class CombinedPredictor(Wrapper):

@@ -52,6 +52,7 @@ the predictor registry does for every run) stays cheap for runs that use other p
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -171,14 +172,23 @@ class LearnedBatch:
         """The state of one episode's slots after ``n - 1`` rows of zero features (the system
         at rest) came before its first: the window that ends with the next row has ``n - 1``
         of them (a running state: it has stepped over those ``n - 1`` rows); ``(z, c)`` of
-        shapes ``(depth, slots, ...)``."""
+        shapes ``(depth, slots, ...)``, read only. Computed once per network, window, slots
+        and normalisation in a process (every predictor of a grid's episodes shares it)."""
         window = self.meta.window
-        state = self.network.zero_state(1, window)
         rest_row = ((0.0 - self._scales[0]) / self._scales[1])[None, :]
-        for r in range(window - 1):
-            self.network.clear(state, np.array([0]), np.array([r]))
-            self.network.step(rest_row, state)
-        return state[0][:, 0, :self._slots].copy(), state[1][:, 0, :self._slots].copy()
+        known = _REST_STATES.setdefault(self.network, {})
+        key = (window, self._slots, rest_row.tobytes())
+        if key not in known:
+            state = self.network.zero_state(1, window)
+            for r in range(window - 1):
+                self.network.clear(state, np.array([0]), np.array([r]))
+                self.network.step(rest_row, state)
+            known[key] = tuple(a[:, 0, :self._slots].copy() for a in state[:2])
+        return known[key]
+
+
+#: Rest states by network (dropped with it), then (window, slots, rest row): see _rest_state.
+_REST_STATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @njit(cache=True)

@@ -13,7 +13,7 @@ from typing import Any
 
 from delaycomp.config import ConfigError, InputError
 
-__all__ = ["out_dir", "out_file", "predictor_options"]
+__all__ = ["out_dir", "out_file", "predictor_options", "learned_options"]
 
 
 def out_dir(path: Path, option: str = "--out") -> Path:
@@ -81,9 +81,14 @@ def predictor_options(names: Sequence[str], models: str | Path | None,
                           "(a folder written by `delaycomp train-all`)")
     if models is not None and learned and not Path(models).is_dir():
         raise InputError(f"--models {models}: no such folder")
-    learned_options = {"models": str(models)} | (
-        {} if inference == "window" else {"inference": inference})
+    options = learned_options(models, inference)
     for name in learned:
         for variable in COUPLING_VARIABLES:
-            make_predictor(name, variable, **learned_options)
-    return {n: (dict(learned_options) if n in MODEL_PREDICTORS else {}) for n in names}
+            make_predictor(name, variable, **options)
+    return {n: (dict(options) if n in MODEL_PREDICTORS else {}) for n in names}
+
+
+def learned_options(models: str | Path, inference: str = "window") -> dict[str, str]:
+    """A learned predictor's options: ``{"models": DIR}``, with ``"inference"`` when it is not
+    the default ``"window"``."""
+    return {"models": str(models)} | ({} if inference == "window" else {"inference": inference})

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from delaycomp.cli._args import add_inference
+from delaycomp.cli._checks import learned_options
 
 __all__ = ["register"]
 
@@ -101,16 +102,9 @@ def _config(args: argparse.Namespace):
     return EpisodeConfig.make(track=args.track, operator=args.operator, case=args.case,
                               predictor=args.predictor, seed=args.seed,
                               max_time_s=args.max_time,
-                              predictor_options=_learned_options(args),
+                              predictor_options=(learned_options(args.models, args.inference)
+                                                 if args.models else {}),
                               **kw)
-
-
-def _learned_options(args: argparse.Namespace) -> dict:
-    """``--models`` and a ``--inference`` other than the default, as predictor options."""
-    if not args.models:
-        return {}
-    return {"models": args.models} | ({"inference": args.inference}
-                                      if args.inference != "window" else {})
 
 
 def _open(args: argparse.Namespace, side: str):

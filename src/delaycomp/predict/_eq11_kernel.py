@@ -9,11 +9,11 @@ do not depend on the batch.
 State arrays, one row per episode:
 
 - ``fstate`` ``(n, 11)`` float64, columns ``LATEST_SEND, LATEST_VALUE, PREVIOUS_SEND,
-  PREVIOUS_VALUE, RATE``, then the four features ``FEATURES`` and the two send times
+  PREVIOUS_VALUE, RATE`` (the newest sample's send time is -inf before the first, so any
+  sample is newer), then the four features ``FEATURES`` and the two send times
   ``SEND_TIMES`` (``s_{n-1}, s_n``, nan until set);
-- ``istate`` ``(n, 4)`` int64, columns ``N_SAMPLES`` (distinct samples taken, 0, 1 or 2 =
-  "two or more"), ``START``, ``END`` (the own-output history is ``[START, END)`` of the rows of
-  ``history_t`` and ``history_x``) and one unused column kept zero;
+- ``istate`` ``(n, 2)`` int64, columns ``START``, ``END``: the own-output history is
+  ``[START, END)`` of the rows of ``history_t`` and ``history_x``;
 - ``history_t``, ``history_x`` ``(n, capacity)``: tick times (s) and ``x_p`` at them.
 """
 
@@ -26,8 +26,7 @@ LATEST_SEND, LATEST_VALUE, PREVIOUS_SEND, PREVIOUS_VALUE, RATE = range(5)
 FEATURES = slice(5, 9)
 SEND_TIMES = slice(9, 11)
 N_FLOAT = 11
-N_SAMPLES, START, END = range(3)
-N_INT = 4
+START, END = range(2)
 NEEDS_ROOM = -1
 """Returned by :func:`eq11_tick` when an episode's history is full from its first row: nothing
 was changed; grow the history and call again."""
@@ -36,36 +35,15 @@ was changed; grow the history and call again."""
 def zero_state(n: int, capacity: int) -> tuple[np.ndarray, ...]:
     """``(fstate, istate, history_t, history_x)`` of ``n`` episodes that have seen nothing."""
     fstate = np.zeros((n, N_FLOAT))
+    fstate[:, LATEST_SEND] = -np.inf
     fstate[:, SEND_TIMES] = np.nan
-    return fstate, np.zeros((n, N_INT), np.int64), np.zeros((n, capacity)), np.zeros((n, capacity))
-
-
-@njit(cache=True)
-def _bisect_right(a, lo, hi, x):
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if x < a[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
-@njit(cache=True)
-def _bisect_left(a, lo, hi, x):
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if a[mid] < x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+    return fstate, np.zeros((n, 2), np.int64), np.zeros((n, capacity)), np.zeros((n, capacity))
 
 
 @njit(cache=True)
 def _x_p_at(times, outputs, start, end, t_s):
     """Own output trajectory at ``t_s``: linear between ticks, clamped at both ends."""
-    i = _bisect_right(times, start, end, t_s)
+    i = start + np.searchsorted(times[start:end], t_s, side="right")
     if i == start:
         return outputs[start]
     if i == end:
@@ -82,7 +60,7 @@ def _record(times, outputs, ist, now_s, x_p, history_s):
     times[end], outputs[end] = now_s, x_p
     ist[END] = end + 1
     if times[ist[START]] < now_s - 2.0 * history_s:
-        ist[START] = _bisect_left(times, ist[START], end + 1, now_s - history_s)
+        ist[START] += np.searchsorted(times[ist[START]:end + 1], now_s - history_s)
 
 
 @njit(cache=True)
@@ -111,10 +89,9 @@ def eq11_tick(now_s, samples, alpha, beta, history_s, fstate, istate, history_t,
     for i in range(now_s.size):
         f, ist, times, outputs = fstate[i], istate[i], history_t[i], history_x[i]
         send, value, now = samples[i, 0], samples[i, 1], now_s[i]
-        if samples[i, 2] >= 0 and (ist[N_SAMPLES] == 0 or send > f[LATEST_SEND]):
+        if samples[i, 2] >= 0 and send > f[LATEST_SEND]:
             f[PREVIOUS_SEND], f[PREVIOUS_VALUE] = f[LATEST_SEND], f[LATEST_VALUE]
             f[LATEST_SEND], f[LATEST_VALUE] = send, value
-            ist[N_SAMPLES] = min(ist[N_SAMPLES] + 1, 2)
             if ist[END] == ist[START]:  # first sample: start the trajectory at its value
                 f[5], f[6], f[7], f[8] = value, value, 0.0, 0.0
                 f[9], f[10] = np.nan, send

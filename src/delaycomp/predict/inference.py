@@ -351,15 +351,18 @@ class WindowNetwork:
         ``n_episodes`` episodes, float32, layer first: ``z = [x | h]`` ``(depth, E, W,
         2 units)`` (the first layer's ``x`` part unused), ``c`` the LSTM cell states
         ``(depth, E, W, units)``, ``gates`` scratch ``(depth, E, W, 4 units)``; ``views[i][e]``:
-        torch views of layer ``i``'s product input and output for episode ``e``."""
-        import torch
-
+        torch views of layer ``i``'s product input and output for episode ``e`` (none with one
+        window per episode, whose step runs without torch)."""
         depth, units = self.architecture.depth, self.architecture.units
         shape = (depth, n_episodes, n_windows)
         z, gates = np.zeros((*shape, 2 * units), _F), np.empty((*shape, 4 * units), _F)
-        views = [[(torch.from_numpy(z[i, e, :, units if i == 0 else 0:]),
-                   torch.from_numpy(gates[i, e])) for e in range(n_episodes)]
-                 for i in range(depth)]
+        views = []
+        if n_windows > 1:
+            import torch
+
+            views = [[(torch.from_numpy(z[i, e, :, units if i == 0 else 0:]),
+                       torch.from_numpy(gates[i, e])) for e in range(n_episodes)]
+                     for i in range(depth)]
         return z, np.zeros((*shape, units), _F), gates, views
 
     def clear(self, state: tuple, episodes: np.ndarray, windows: np.ndarray) -> None:

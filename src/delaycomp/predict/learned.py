@@ -130,7 +130,8 @@ class LearnedBatch:
         # state is one slot, cleared with the episode's first row only.
         self._slots = self.meta.window if inference == "window" else 1
         self._state = self.network.zero_state(n, self._slots)
-        self._rest = self._rest_state() if self.meta.warm_up == "rest" else None
+        # (z, c) of a start from rest, or (None, None): the checkpoint has none.
+        self._rest = self._rest_state() if self.meta.warm_up == "rest" else (None, None)
         self._samples, self._x = np.empty((n, 3)), np.empty((n, len(norm.feature_mean)))
         # Per episode: rows appended since the first sample (+ n - 1 from rest), whether it
         # appends one this tick, and the network's outputs not yet returned (a ring of
@@ -158,9 +159,8 @@ class LearnedBatch:
         samples = sample_arrays(samples, self._samples)
         out = self._conv.step_arrays(times, samples).copy()
         z, c = self._state[:2]
-        rest = (None, None) if self._rest is None else self._rest
         if not _start_rows(samples, self._conv.features, self._scales, self._slots,
-                           self.meta.window, rest[0], rest[1], z, c, self._rows, self._active,
+                           self.meta.window, *self._rest, z, c, self._rows, self._active,
                            self._x):
             return out
         y = self.network.step(self._x, self._state)

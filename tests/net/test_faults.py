@@ -23,6 +23,17 @@ def wait_status_line(proc):
     raise AssertionError("the station never ran")
 
 
+def wait_line(proc, text):
+    """The monotonic time at which ``proc`` printed a stderr line holding ``text``, and
+    stderr up to that line."""
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if text in line:
+            return time.monotonic(), "".join(seen)
+    raise AssertionError(f"never printed {text!r}: {''.join(seen)[-2000:]}")
+
+
 @pytest.mark.parametrize("killed", ["station", pytest.param("rover", marks=pytest.mark.slow)])
 def test_a_killed_side_leaves_a_readable_log_and_the_other_says_peer_lost(tmp_path, killed):
     procs = rover_and_station(tmp_path, "--track", "A", "--delay", "0.3", "--max-time", "60")
@@ -32,15 +43,18 @@ def test_a_killed_side_leaves_a_readable_log_and_the_other_says_peer_lost(tmp_pa
         t_kill = time.monotonic()
         procs[killed].kill()  # SIGKILL: no handler, no footer
         survivor = procs[PEER[killed]]
-        out, err = survivor.communicate(timeout=30)
-        t_end = time.monotonic()
+        lost_line = f"delaycomp {PEER[killed]}: peer lost: nothing from the {killed}"
+        t_lost, err = wait_line(survivor, lost_line)
+        out, _ = survivor.communicate(timeout=30)
     finally:
         for p in procs.values():
             p.kill()
     assert survivor.returncode == 0
-    assert f"delaycomp {PEER[killed]}: peer lost: nothing from the {killed}" in err
+    assert lost_line in err
     assert json.loads(out.strip().splitlines()[-1])["outcome"] == "peer_lost"
-    assert 5.0 < t_end - t_kill < 8.0  # peer_lost_s = 5 s (safety.toml)
+    # peer_lost_s = 5 s (safety.toml); timed to the line, not to the exit, which also writes
+    # the logs and so takes longer on a loaded machine
+    assert 5.0 < t_lost - t_kill < 7.0
     _, messages = read_log(tmp_path / f"{killed}.mcap")  # no footer, still readable
     ticks = [r["k"] for t, r in messages if t == f"/{killed}/tick"]
     # it ran 3 s (30 ticks) past tick 0; all but the last FLUSH_EVERY_S (1 s) are on disk

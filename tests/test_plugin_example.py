@@ -164,3 +164,37 @@ def test_a_broken_plugin_is_one_line(installed, tmp_path):
     assert done.stderr == ("delaycomp: error: --plugin delaycomp_example.missing: cannot "
                            "import it: ModuleNotFoundError: No module named "
                            "'delaycomp_example.missing'\n")
+
+
+@pytest.mark.slow
+def test_the_example_runs_live_in_teleop(installed, tmp_path):
+    """The real-time programs on loopback take the plugin predictor, display and operator
+    model by name too: the rover's and station's summaries say the run went to its end."""
+    delaycomp_cli(installed, "teleop", "--track", "A", "--delay", "0.3", "--case", "predicted",
+                  "--predictor", "linear-trend", "--display", "dead-reckoning", "--operator",
+                  "1@wary", "--max-time", "4", "--out", tmp_path)
+    episode = json.loads((tmp_path / "episode.json").read_text())
+    assert episode["config"]["predictor"] == "linear-trend"
+    for side in ("rover", "station"):
+        assert episode["summary"]["realtime"][side]["outcome"] == "timeout"
+        assert episode["summary"]["realtime"][side]["ticks"] >= 30
+
+
+@pytest.mark.slow
+def test_the_example_runs_on_a_dask_cluster(installed, tmp_path, monkeypatch):
+    """Dask workers that see the installed example run its predictor by name: the cluster's
+    summaries equal the local processes' ones."""
+    distributed = pytest.importorskip("distributed")
+    # the workers' path: a LocalCluster's worker processes start with this process's sys.path
+    monkeypatch.syspath_prepend(installed["PYTHONPATH"].split(os.pathsep)[0])
+    args = ("evaluate", "closed-loop", "--predictors", "linear-trend", "--operators", "1",
+            "--track", "A", "--seeds", "0,1")
+    delaycomp_cli(installed, *args, "--jobs", "2", "--out", tmp_path / "local")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        delaycomp_cli(installed, *args, "--scheduler", cluster.scheduler_address,
+                      "--out", tmp_path / "dask")
+    local, dask = (rows(tmp_path / name / "recovery_intervals.csv") for name in ("local",
+                                                                                   "dask"))
+    assert "predicted-linear-trend" in {r["case"] for r in dask}
+    assert dask == local

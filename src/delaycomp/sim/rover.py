@@ -311,6 +311,64 @@ def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, g
         out[4, i] = phi[i]
 
 
+@njit(cache=True)
+def _wheel_commands(u_sv, u_sw, slip_hat, q, p, out):
+    """Wheel angular-speed commands (rad/s) into ``out`` (FR, RR, FL, RL) for ``u_s``.
+
+    Inverse of E(b): ``v_rd = u_sv - b u_sw``, ``v_ld = u_sv + b u_sw``; the FFC (``q[0]``
+    nonzero) divides each side's command by ``1 - s_hat`` (the estimated slip of that side);
+    clipped to the motor's ``q[1]`` rad/s. ``p``: the rover's kernel parameters (``Rover._p``).
+    """
+    b, r, wmax = p[2], p[5], q[1]
+    v_right, v_left = u_sv - b * u_sw, u_sv + b * u_sw
+    if q[0] != 0.0:
+        v_right /= 1.0 - slip_hat[0]
+        v_left /= 1.0 - slip_hat[1]
+    w_right = min(max(v_right / r, -wmax), wmax)
+    w_left = min(max(v_left / r, -wmax), wmax)
+    out[0] = w_right
+    out[1] = w_right
+    out[2] = w_left
+    out[3] = w_left
+
+
+@njit(cache=True)
+def _slip_estimate(slip_hat, v_meas, w_meas, dt_s, q, p, state):
+    """Low-pass the measured slip of each side, ``1 - v_side / (r omega_side)``.
+
+    Taken in the side's rolling direction (a side driving backward slips as one driving
+    forward does, as the contact model :func:`_slip` takes it); both signs are kept (driving
+    slip and the inner side's skid in turns with forward speed), clipped to
+    ``max_slip_compensated`` (``q[3]``), time constant ``q[2]`` s. No estimate is taken from a
+    side whose rim moves slower than 1 cm/s.
+    """
+    a = dt_s / (q[2] + dt_s)
+    b, r, s_max = p[2], p[5], q[3]
+    for side in range(2):
+        if side == 0:
+            ground, rim = v_meas - b * w_meas, 0.5 * r * (state[5] + state[6])
+        else:
+            ground, rim = v_meas + b * w_meas, 0.5 * r * (state[7] + state[8])
+        if abs(rim) > 0.01:
+            s = min(max(math.copysign(1.0, rim) * (rim - ground) / abs(rim), -s_max), s_max)
+            slip_hat[side] += a * (s - slip_hat[side])
+
+
+@njit(cache=True)
+def _rover_tick(state, slip_hat, omega_cmd, u_sv, u_sw, noise, dt_s, n_sub, q, p, dp_tab,
+                t_tab, fy_tab, g, z_tab, grid, meta, keys, slots, data, out, meas):
+    """One tick of the rover: wheel commands (:func:`_wheel_commands`) into ``omega_cmd``,
+    ``n_sub`` substeps (:func:`_substeps`), the measurement into ``meas`` = [v, w] (paper
+    convention, plus ``q[4], q[5]`` times the two standard normal draws ``noise``) and the
+    slip estimate from it (:func:`_slip_estimate`)."""
+    _wheel_commands(u_sv, u_sw, slip_hat, q, p, omega_cmd)
+    _substeps(state, omega_cmd, n_sub, dt_s / n_sub, p, dp_tab, t_tab, fy_tab, g, z_tab, grid,
+              meta, keys, slots, data, out)
+    meas[0] = state[3] + q[4] * noise[0]
+    meas[1] = -state[4] + q[5] * noise[1]
+    _slip_estimate(slip_hat, meas[0], meas[1], dt_s, q, p, state)
+
+
 @dataclass
 class RoverMeasurement:
     """What the rover's sensors report after a step (paper convention for ``w_s``)."""
@@ -343,7 +401,7 @@ class Rover:
         ch = params.chassis
         self.wheel_load_N = ch.mass_kg * ch.gravity_mps2 / 4.0
         self.table = table or terrain_table_for(params)
-        self.ffc_enabled = params.ffc.enabled if ffc is None else ffc
+        ffc_on = params.ffc.enabled if ffc is None else ffc
         self.half_track_m = 0.5 * ch.track_width_m  # the paper's b
         self.radius_m = self.wheel.radius_m
         mo = params.motor
@@ -364,6 +422,12 @@ class Rover:
         self.wheel_out = np.zeros((5, 4))
         self.slip_hat = np.zeros(2)  # right, left (terramechanics convention)
         self.omega_cmd = np.zeros(4)
+        ffc = params.ffc
+        # FFC and sensor parameters of the tick kernel (_rover_tick's ``q``)
+        self._q = np.array([float(ffc_on), mo.max_wheel_speed_radps,
+                            ffc.slip_estimate_time_constant_s, ffc.max_slip_compensated,
+                            ffc.velocity_noise_mps, ffc.yaw_rate_noise_radps])
+        self._meas = np.zeros(2)  # v_s, w_s measured (paper convention)
         self.measured = RoverMeasurement(0.0, 0.0)
 
     def reset(self, x_m: float, y_m: float, heading_rad: float) -> None:
@@ -382,6 +446,11 @@ class Rover:
         field = self.track.field
         field.prepare(self.state[0], self.state[1], self._field_reach_m)
         return field.args()
+
+    @property
+    def ffc_enabled(self) -> bool:
+        """Whether the FFC divides the wheel commands by the estimated slip."""
+        return bool(self._q[0])
 
     # --- true state -------------------------------------------------------------------------
     @property
@@ -408,15 +477,9 @@ class Rover:
         Inverse of E(b): ``v_rd = u_sv - b u_sw``, ``v_ld = u_sv + b u_sw``; the FFC divides
         each side's command by ``1 - s_hat`` (the estimated slip of that side).
         """
-        b, r = self.half_track_m, self.radius_m
-        v_right, v_left = u_sv - b * u_sw, u_sv + b * u_sw
-        if self.ffc_enabled:
-            v_right /= 1.0 - self.slip_hat[0]
-            v_left /= 1.0 - self.slip_hat[1]
-        wmax = self.params.motor.max_wheel_speed_radps
-        w_right = min(max(v_right / r, -wmax), wmax)
-        w_left = min(max(v_left / r, -wmax), wmax)
-        return np.array([w_right, w_right, w_left, w_left])
+        out = np.empty(4)
+        _wheel_commands(u_sv, u_sw, self.slip_hat, self._q, self._p, out)
+        return out
 
     def saturate(self, u_sv: float, u_sw: float) -> tuple[float, float]:
         """The velocity command clipped to the safe limits (what the rover actually executes)."""
@@ -427,38 +490,20 @@ class Rover:
     def step(self, u_sv: float, u_sw: float, dt_s: float) -> RoverMeasurement:
         """Apply the velocity command ``u_s`` for ``dt_s`` seconds; return the measurement.
 
-        ``u_s`` must be within the safe limits (:meth:`saturate`).
+        ``u_s`` must be within the safe limits (:meth:`saturate`). One kernel call
+        (:func:`_rover_tick`): wheel commands with the FFC, the substeps, the noisy
+        measurement (two normal draws of the rover's generator) and the slip estimate.
         """
-        self.omega_cmd[:] = self.wheel_speed_commands(u_sv, u_sw)
         n_sub = max(1, round(dt_s * self.params.integration.rate_hz))
-        _substeps(self.state, self.omega_cmd, n_sub, dt_s / n_sub, self._p, *self._tabs,
-                  self._grid, *self._field_args(), self.wheel_out)
-        ffc = self.params.ffc
-        v_meas = self.v_s + ffc.velocity_noise_mps * self.rng.standard_normal()
-        w_meas = self.w_s + ffc.yaw_rate_noise_radps * self.rng.standard_normal()
-        self.measured = RoverMeasurement(v_meas, w_meas)
-        self._update_slip_estimate(v_meas, w_meas, dt_s)
+        _rover_tick(self.state, self.slip_hat, self.omega_cmd, u_sv, u_sw,
+                    self.rng.standard_normal(2), dt_s, n_sub, self._q, self._p, *self._tabs,
+                    self._grid, *self._field_args(), self.wheel_out, self._meas)
+        self.measured = RoverMeasurement(float(self._meas[0]), float(self._meas[1]))
         return self.measured
 
     def _update_slip_estimate(self, v_meas: float, w_meas: float, dt_s: float) -> None:
-        """Low-pass the measured slip of each side, ``1 - v_side / (r omega_side)``.
-
-        Taken in the side's rolling direction (a side driving backward slips as one driving
-        forward does); both signs are kept (driving slip and the inner side's skid in turns
-        with forward speed), clipped to ``max_slip_compensated``. No estimate is taken from a
-        side whose rim moves slower than 1 cm/s.
-        """
-        ffc = self.params.ffc
-        a = dt_s / (ffc.slip_estimate_time_constant_s + dt_s)
-        b, r, om = self.half_track_m, self.radius_m, self.state
-        for side, ground, rim in ((0, v_meas - b * w_meas, 0.5 * r * (om[5] + om[6])),
-                                  (1, v_meas + b * w_meas, 0.5 * r * (om[7] + om[8]))):
-            if abs(rim) > 0.01:
-                # in the wheels' rolling direction, as the contact model (_slip): a side
-                # driving backward slips, it does not skid
-                s = min(max(math.copysign(1.0, rim) * (rim - ground) / abs(rim),
-                            -ffc.max_slip_compensated), ffc.max_slip_compensated)
-                self.slip_hat[side] += a * (s - self.slip_hat[side])
+        """Low-pass the measured slip of each side (:func:`_slip_estimate`)."""
+        _slip_estimate(self.slip_hat, v_meas, w_meas, dt_s, self._q, self._p, self.state)
 
     # --- per-wheel contact state (end of the last step) --------------------------------------
     @property

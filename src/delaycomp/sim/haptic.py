@@ -17,6 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from pydantic import Field, model_validator
 from scipy.linalg import expm
 
@@ -96,7 +97,9 @@ class HapticMaster:
         self.dt_s = dt_s
         self._relaxed = (tuple(arm_stiffness), tuple(arm_damping))
         self._lag_s = neuromuscular_lag_s
-        self._grips: dict[float, tuple[list, list, list]] = {}
+        #: joint limits ``[[x_min, x_max], ...]`` per joint (v, w)
+        self._limits = np.array([[j.x_min, j.x_max] for j in self.joints])
+        self._grips: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.grip = 0.0
         self.set_grip(1.0)
         self.state = np.zeros((2, 2))  # per joint [n, x]
@@ -120,7 +123,9 @@ class HapticMaster:
         self._phi, self._gam, self._coef = self._grips[factor]
         self.grip = factor
 
-    def _discretise(self, factor: float) -> tuple[list, list, list]:
+    def _discretise(self, factor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per joint: the state transition ``phi`` (2, 2), the input matrix ``gam`` (2, 2)
+        over one tick and the coefficients ``(Cbar, K, B, m, k)``; stacked over the joints."""
         phi, gam, coef = [], [], []
         for j, K0, B0 in zip(self.joints, *self._relaxed, strict=True):
             K, B = K0 * factor, B0 * np.sqrt(factor)
@@ -133,10 +138,10 @@ class HapticMaster:
             big[:2, :2] = a
             big[:2, 2:] = b
             e = expm(big * self.dt_s)
-            phi.append(e[:2, :2].tolist())  # plain floats: two joints per tick, no numpy
-            gam.append(e[:2, 2:].tolist())
+            phi.append(e[:2, :2])
+            gam.append(e[:2, 2:])
             coef.append((j.Cbar, K, B, m, k))
-        return phi, gam, coef
+        return np.array(phi), np.array(gam), np.array(coef, dtype=float)
 
     def reset(self) -> None:
         self.state[:] = 0.0
@@ -150,26 +155,43 @@ class HapticMaster:
 
     def dx_m(self) -> np.ndarray:
         """Joint velocities from eq 2 at the current state and input."""
-        out = np.empty(2)
-        for i, (_cbar, _K, _B, m, k) in enumerate(self._coef):
-            n, x = self.state[i]
-            out[i] = (k * n - k * x + self.u_m[i]) / m
-        return out
+        out = np.empty((2, 2))
+        _master_forces(self.state, self.u_m, self._coef, out)
+        return out[0]
 
     def f_h(self) -> np.ndarray:
         """Force the operator applies now (arm impedance law)."""
-        dx = self.dx_m()
-        return np.array([c[0] * self.state[i, 0] + c[1] * (self.state[i, 0] - self.state[i, 1])
-                         - c[2] * dx[i] for i, c in enumerate(self._coef)])
+        out = np.empty((2, 2))
+        _master_forces(self.state, self.u_m, self._coef, out)
+        return out[1]
 
     def step(self, command: np.ndarray, u_m: np.ndarray) -> None:
         """Advance one tick with the operator's decided ``command`` and master input ``u_m``."""
-        self.u_m[:] = u_m
-        for i, j in enumerate(self.joints):
-            (p00, p01), (p10, p11) = self._phi[i]
-            (g00, g01), (g10, g11) = self._gam[i]
-            n, x = self.state[i]
-            c, u = command[i], u_m[i]
-            self.state[i, 0] = p00 * n + p01 * x + g00 * c + g01 * u
-            # mechanical joint limits
-            self.state[i, 1] = min(max(p10 * n + p11 * x + g10 * c + g11 * u, j.x_min), j.x_max)
+        _master_step(self.state, self.u_m, self._phi, self._gam, self._limits,
+                     float(command[0]), float(command[1]), float(u_m[0]), float(u_m[1]))
+
+
+@njit(cache=True)
+def _master_forces(state, u_m, coef, out):
+    """Per joint ``i``: ``out[0, i]`` the joint velocity from eq 2, ``(k n - k x + u_m) / m``,
+    and ``out[1, i]`` the operator's force ``Cbar n + K (n - x) - B dx/dt`` (``state`` rows
+    ``[n, x]``, ``coef`` rows ``(Cbar, K, B, m, k)`` of :meth:`HapticMaster._discretise`)."""
+    for i in range(2):
+        n, x = state[i, 0], state[i, 1]
+        dx = (coef[i, 4] * n - coef[i, 4] * x + u_m[i]) / coef[i, 3]
+        out[0, i] = dx
+        out[1, i] = coef[i, 0] * n + coef[i, 1] * (n - x) - coef[i, 2] * dx
+
+
+@njit(cache=True)
+def _master_step(state, u_m, phi, gam, limits, c_v, c_w, u_v, u_w):
+    """One tick of both joints, exact for the held command ``c`` and master input ``u_m``:
+    ``[n, x] <- phi [n, x] + gam [c, u_m]``, ``x`` within the joint's mechanical limits
+    (``limits`` rows ``[x_min, x_max]``); ``u_m`` (the stored input) becomes ``[u_v, u_w]``."""
+    u_m[0], u_m[1] = u_v, u_w
+    for i in range(2):
+        c, u = (c_v, u_v) if i == 0 else (c_w, u_w)
+        n, x = state[i, 0], state[i, 1]
+        state[i, 0] = phi[i, 0, 0] * n + phi[i, 0, 1] * x + gam[i, 0, 0] * c + gam[i, 0, 1] * u
+        x_new = phi[i, 1, 0] * n + phi[i, 1, 1] * x + gam[i, 1, 0] * c + gam[i, 1, 1] * u
+        state[i, 1] = min(max(x_new, limits[i, 0]), limits[i, 1])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from operator import itemgetter
 
 import numpy as np
 
@@ -28,6 +29,8 @@ class Recorder:
 
     def __init__(self, fields: Sequence[str], capacity: int = 1024) -> None:
         self.fields = tuple(fields)
+        #: the scalar fields of a tick in column order (one value when there is one field)
+        self._row = itemgetter(*self.fields) if self.fields else (lambda tick: ())
         self._scalars = np.full((max(capacity, 1), len(self.fields)), np.nan)
         self._wheels = np.full((max(capacity, 1), len(WHEEL_COLUMNS), 4), np.nan)
         self.n = 0
@@ -39,7 +42,7 @@ class Recorder:
             self._scalars = np.concatenate([self._scalars, np.full_like(self._scalars, np.nan)])
             self._wheels = np.concatenate([self._wheels, np.full_like(self._wheels, np.nan)])
         k = self.n
-        self._scalars[k] = [tick[name] for name in self.fields]
+        self._scalars[k] = self._row(tick)
         self._wheels[k, 0] = tick["wheel_omega"]
         self._wheels[k, 1:] = tick["wheel_contact"]
         self.n += 1

@@ -161,10 +161,11 @@ def _centred_changes(t_hand_s, hand, t_shown_s, shown, lags_s):
     the end values beyond the ends; ``t_hand_s`` sorted) and its pairwise sums
     (:func:`_pairwise_sum`)."""
     n, m = len(t_hand_s), len(t_shown_s)
+    work = _pairwise_work()
     b = np.empty(max(m - 1, 0))
     for i in range(m - 1):
         b[i] = shown[i + 1] - shown[i]
-    b_mean = (0.0 + _pairwise_sum(b, 0, m - 1, 1)) / (m - 1)
+    b_mean = (0.0 + _pairwise_sum_with(b, 0, m - 1, 1, work)) / (m - 1)
     for i in range(m - 1):
         b[i] -= b_mean
     out = np.empty((len(lags_s), max(m - 1, 0)))
@@ -191,11 +192,11 @@ def _centred_changes(t_hand_s, hand, t_shown_s, shown, lags_s):
                 out[k, i - 1] = now - before
             before = now
         row = out[k]
-        mean = (0.0 + _pairwise_sum(row, 0, m - 1, 1)) / (m - 1)
+        mean = (0.0 + _pairwise_sum_with(row, 0, m - 1, 1, work)) / (m - 1)
         for i in range(m - 1):
             row[i] -= mean
             squares[i] = row[i] * row[i]
-        sums[k] = 0.0 + _pairwise_sum(squares, 0, m - 1, 1)
+        sums[k] = 0.0 + _pairwise_sum_with(squares, 0, m - 1, 1, work)
     return out, sums, b
 
 
@@ -204,32 +205,46 @@ def _pairwise_sum(a, start, n, stride):
     """``a[start::stride][:n].sum()`` less numpy's initial 0: numpy's pairwise summation of
     float64 (``pairwise_sum`` of numpy/_core/src/umath/loops_utils.h.src: blocks of at most
     128 values, each halved at a multiple of 8 until it fits), so the same bits as numpy's
-    sums. Without recursion (numba's on-disk cache does not hold recursive functions): the
-    halves are walked depth first with a stack of ``(start, n, halved)`` and one of sums."""
+    sums. See :func:`_pairwise_sum_with`, which takes its work arrays from the caller."""
     if n <= 128:
         return _block_sum(a, start, n, stride)
-    todo_start = np.empty(128, np.int64)  # a stack of blocks to sum: first index, size,
-    todo_size = np.empty(128, np.int64)
-    todo_halved = np.zeros(128, np.bool_)  # and whether both halves are summed already
-    sums = np.empty(128)
-    todo_start[0], todo_size[0] = start, n
+    return _pairwise_sum_with(a, start, n, stride, _pairwise_work())
+
+
+@njit(cache=True)
+def _pairwise_work():
+    """Work arrays of :func:`_pairwise_sum_with`: rows first index, size, halved (0/1) of a
+    stack of blocks (``int64 (3, 128)``) and a stack of sums (``float64 (128,)``)."""
+    return np.empty((3, 128), np.int64), np.empty(128)
+
+
+@njit(cache=True)
+def _pairwise_sum_with(a, start, n, stride, work):
+    """:func:`_pairwise_sum` with the work arrays ``work`` (:func:`_pairwise_work`), which a
+    caller summing many rows allocates once. Without recursion (numba's on-disk cache does not
+    hold recursive functions): the halves are walked depth first with a stack of ``(start, n,
+    halved)`` and one of sums."""
+    if n <= 128:
+        return _block_sum(a, start, n, stride)
+    todo, sums = work
+    todo[0, 0], todo[1, 0], todo[2, 0] = start, n, 0
     n_todo, n_sums = 1, 0
     while n_todo > 0:
         n_todo -= 1
-        lo, size = todo_start[n_todo], todo_size[n_todo]
+        lo, size = todo[0, n_todo], todo[1, n_todo]
         if size <= 128:
             sums[n_sums] = _block_sum(a, lo, size, stride)
             n_sums += 1
-        elif todo_halved[n_todo]:  # left + right
+        elif todo[2, n_todo]:  # left + right
             n_sums -= 1
             sums[n_sums - 1] = sums[n_sums - 1] + sums[n_sums]
         else:
             half = size // 2
             half -= half % 8
-            todo_halved[n_todo] = True
-            todo_start[n_todo + 1], todo_size[n_todo + 1] = lo + half * stride, size - half
-            todo_start[n_todo + 2], todo_size[n_todo + 2] = lo, half  # on top: summed first
-            todo_halved[n_todo + 1] = todo_halved[n_todo + 2] = False
+            todo[2, n_todo] = 1
+            todo[0, n_todo + 1], todo[1, n_todo + 1] = lo + half * stride, size - half
+            todo[0, n_todo + 2], todo[1, n_todo + 2] = lo, half  # on top: summed first
+            todo[2, n_todo + 1] = todo[2, n_todo + 2] = 0
             n_todo += 3
     return sums[0]
 

@@ -51,7 +51,7 @@ from __future__ import annotations
 import heapq
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -499,4 +499,11 @@ class Receiver:
 
     def sample(self, variable: str) -> Sample | None:
         """The newest packet as a predictor input for ``variable`` (``None`` before any)."""
-        return None if self.newest is None else sample_of(self.newest, variable)
+        return self.samples((variable,))[0]
+
+    def samples(self, variables: Sequence[str]) -> list[Sample | None]:
+        """:meth:`sample` of each of ``variables``, in their order."""
+        newest = self.newest
+        if newest is None:
+            return [None] * len(variables)
+        return [sample_of(newest, v) for v in variables]

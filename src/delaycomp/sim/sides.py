@@ -81,7 +81,7 @@ class LinkEnd:
 
     def samples(self) -> list[Sample | None]:
         """The newest sample of each variable (``None`` before anything arrived)."""
-        return [self.receiver.sample(v) for v in self.variables]
+        return self.receiver.samples(self.variables)
 
     def estimate(self, now_s: float) -> list[float]:
         """Each predictor stepped on its newest sample: the values the controller uses."""
@@ -233,8 +233,9 @@ class StationSide:
             pl = newest.payload
             self._view = View(newest.send_time_s, newest.arrival_time_s, pl["x"], pl["y"],
                               pl["heading"], pl["v_s"], pl["w_s"])
-        self._u_m = np.array([master_input(self.k_m, f_used[0]),
-                              master_input(self.k_m, f_used[1])])
+        u_m = self._u_m  # in place: the master reads it, the observation gets a copy
+        u_m[0] = master_input(self.k_m, f_used[0])
+        u_m[1] = master_input(self.k_m, f_used[1])
         f_h = master.f_h()
         rx = self.link_end.received()
         fields = {"x_mv": x_m[0], "x_mw": x_m[1], "f_ev_rx": rx[0], "f_ew_rx": rx[1],

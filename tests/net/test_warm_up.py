@@ -31,11 +31,13 @@ import json
 from delaycomp.net.runtime import _warm_up
 from delaycomp.sim.channel import parse_delay
 from delaycomp.sim.episode import EpisodeConfig
-from delaycomp.sim import latency, operators, rover, tracks
+from delaycomp.sim import grip, haptic, latency, operators, rover, tracks
 _warm_up(EpisodeConfig.make(parse_delay("0.3"), case="delayed", track="A"))
 kernels = {"latency._centred_changes": latency._centred_changes, "latency._std": latency._std,
            "operators._steer": operators._steer, "operators._hands": operators._hands,
-           "rover._substeps": rover._substeps, "tracks.project_near": tracks.project_near}
+           "rover._rover_tick": rover._rover_tick, "haptic._master_step": haptic._master_step,
+           "haptic._master_forces": haptic._master_forces, "grip._feel": grip._feel,
+           "tracks.project_near": tracks.project_near}
 print(json.dumps({name: bool(k.signatures) for name, k in kernels.items()}))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

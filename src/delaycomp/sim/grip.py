@@ -34,52 +34,111 @@ import math
 from collections import deque
 from collections.abc import Sequence
 
+import numpy as np
+from numba import njit
+
 __all__ = ["ReversalDetector", "GripReflex", "MAX_HAND_STIFFNESS_NPM", "max_grip"]
 
 #: The stiffest hand van Beek et al. 2015 measured (co-contracted), N/m.
 MAX_HAND_STIFFNESS_NPM = 800.0
 
 
+#: Reversal times a detector keeps (the newest), enough for any ``oscillation_reversals``.
+_N_TIMES = 16
+# A detector's state row: swing, lowest and highest value before the first swing, the last
+# extreme, the direction (+1 rising, -1 falling, 0 not known yet), the reversal times kept.
+_SWING, _LO, _HI, _EXTREME, _DIRECTION, _N = range(6)
+
+
 class ReversalDetector:
     """Reversals of one felt force: swings back by more than ``swing`` from its last extreme.
+
+    The state is one row of numbers (:func:`_reversal_update`, :func:`_oscillating` are its
+    kernels), which a :class:`GripReflex` keeps for its four detectors in one array.
 
     Parameters
     ----------
     swing : float
         Smallest swing that counts, in the force's units.
+    rows : (state (6,), times (16,)) float arrays, optional
+        Where the state lives (default: arrays of its own).
     """
 
-    def __init__(self, swing: float) -> None:
-        self.swing = swing
+    def __init__(self, swing: float, rows: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        self._state, self._times = rows if rows is not None else (np.empty(6),
+                                                                  np.empty(_N_TIMES))
+        self._state[_SWING] = swing
         self.reset()
 
+    @property
+    def swing(self) -> float:
+        return float(self._state[_SWING])
+
+    @property
+    def times_s(self) -> tuple[float, ...]:
+        """The times of the newest reversals (at most 16), oldest first, s."""
+        return tuple(self._times[:int(self._state[_N])].tolist())
+
     def reset(self) -> None:
-        self.times_s: deque[float] = deque(maxlen=16)
-        self._lo, self._hi, self._extreme = math.inf, -math.inf, math.nan
-        self._direction = 0  # +1 rising, -1 falling, 0 not known yet
+        self._state[_LO:] = (math.inf, -math.inf, math.nan, 0.0, 0.0)
 
     def update(self, t_s: float, value: float) -> None:
         """Note the felt force ``value`` at ``t_s``."""
-        if self._direction == 0:  # the first swing sets the direction
-            self._lo, self._hi = min(self._lo, value), max(self._hi, value)
-            if value - self._lo > self.swing or self._hi - value > self.swing:
-                self._direction = 1 if value - self._lo > self.swing else -1
-                self._extreme = value
-            return
-        if self._direction * (value - self._extreme) >= 0.0:
-            self._extreme = value  # further the same way
-        elif abs(value - self._extreme) > self.swing:
-            self._direction, self._extreme = -self._direction, value
-            self.times_s.append(t_s)
+        _reversal_update(self._state, self._times, float(t_s), float(value))
 
     def oscillating(self, now_s: float, reversals: int, half_period_s: float) -> bool:
         """``reversals`` reversals, each at most ``half_period_s`` after the one before, the
         last at most ``half_period_s`` ago."""
-        times = self.times_s
-        n = len(times)
-        if n < reversals or now_s - times[-1] > half_period_s:
+        return _oscillating(self._state, self._times, float(now_s), int(reversals),
+                            float(half_period_s))
+
+
+@njit(cache=True)
+def _reversal_update(state, times, t_s, value):
+    """:meth:`ReversalDetector.update` on a detector's ``state`` row and reversal ``times``."""
+    swing, extreme = state[_SWING], state[_EXTREME]
+    if state[_DIRECTION] == 0.0:  # the first swing sets the direction
+        state[_LO], state[_HI] = min(state[_LO], value), max(state[_HI], value)
+        if value - state[_LO] > swing or state[_HI] - value > swing:
+            state[_DIRECTION] = 1.0 if value - state[_LO] > swing else -1.0
+            state[_EXTREME] = value
+        return
+    if state[_DIRECTION] * (value - extreme) >= 0.0:
+        state[_EXTREME] = value  # further the same way
+    elif abs(value - extreme) > swing:
+        state[_DIRECTION], state[_EXTREME] = -state[_DIRECTION], value
+        n = int(state[_N])
+        if n == len(times):  # full: the oldest goes
+            for i in range(n - 1):
+                times[i] = times[i + 1]
+            n -= 1
+        times[n] = t_s
+        state[_N] = n + 1
+
+
+@njit(cache=True)
+def _oscillating(state, times, now_s, reversals, half_period_s):
+    """:meth:`ReversalDetector.oscillating` on a detector's ``state`` row and ``times``."""
+    n = int(state[_N])
+    if n < reversals or now_s - times[n - 1] > half_period_s:
+        return False
+    for i in range(n - reversals, n - 1):
+        if not times[i + 1] - times[i] <= half_period_s:
             return False
-        return all(times[i + 1] - times[i] <= half_period_s for i in range(n - reversals, n - 1))
+    return True
+
+
+@njit(cache=True)
+def _feel(state, times, now_s, u_v, u_w, reversals, half_period_s):
+    """The felt forces ``u_v, u_w`` into the four detectors (rows: push v, push w, hand v,
+    hand w); whether the push oscillates, and whether it does enough to move the stiff hand."""
+    for row in range(4):
+        _reversal_update(state[row], times[row], now_s, u_v if row % 2 == 0 else u_w)
+    push = (_oscillating(state[0], times[0], now_s, reversals, half_period_s)
+            or _oscillating(state[1], times[1], now_s, reversals, half_period_s))
+    hand = (_oscillating(state[2], times[2], now_s, reversals, half_period_s)
+            or _oscillating(state[3], times[3], now_s, reversals, half_period_s))
+    return push, hand
 
 
 class GripReflex:
@@ -98,9 +157,12 @@ class GripReflex:
 
     def __init__(self, profile, swing: Sequence[float], dt_s: float, max_grip: float) -> None:
         self.p = profile
+        self._state, self._times = np.empty((4, 6)), np.empty((4, _N_TIMES))
+        swings = [*swing, *(s * max_grip for s in swing)]
+        detectors = [ReversalDetector(s, (self._state[i], self._times[i]))
+                     for i, s in enumerate(swings)]
         #: the felt push's reversals, and those large enough to move the stiffened hand
-        self.push = [ReversalDetector(s) for s in swing]
-        self.hand = [ReversalDetector(s * max_grip) for s in swing]
+        self.push, self.hand = detectors[:2], detectors[2:]
         self.max_grip = max_grip
         self._reaction_ticks = round(profile.haptic_reaction_s / dt_s)
         self._reversals = round(profile.oscillation_reversals)
@@ -121,14 +183,8 @@ class GripReflex:
         """Feel ``u_m`` (the force on joints v, w now); update :attr:`grip` and
         :attr:`holding` with what was felt a reaction time ago."""
         p = self.p
-        u_v, u_w = float(u_m[0]), float(u_m[1])
-        felt = []
-        for d_v, d_w in (self.push, self.hand):
-            d_v.update(now_s, u_v)
-            d_w.update(now_s, u_w)
-            felt.append(d_v.oscillating(now_s, self._reversals, p.oscillation_half_period_s)
-                        or d_w.oscillating(now_s, self._reversals, p.oscillation_half_period_s))
-        self._felt.append(tuple(felt))
+        self._felt.append(_feel(self._state, self._times, float(now_s), float(u_m[0]),
+                                float(u_m[1]), self._reversals, p.oscillation_half_period_s))
         oscillating, hand_moves = self._felt.popleft()
         if oscillating:
             self._calm_since_s = None

@@ -217,17 +217,23 @@ def test_a_wheel_whose_rim_speed_crosses_zero_in_a_trap_does_not_throw_the_rover
     # 0 while they still turn slightly backward (state of a logged closed-loop run, 150.7 s):
     # the drawbar pull's jump when their rolling direction flips gave the implicit step a
     # Jacobian of the wrong sign, and the rover left at 45 m/s (safe speed 0.1 m/s).
-    from delaycomp.sim.rover import _substeps
+    from delaycomp.sim.rover import _rover_tick
     from delaycomp.sim.tracks import load_track
 
-    rover = Rover(load_rover_params(), load_track("C"), np.random.default_rng(0))
+    rover = Rover(load_rover_params(), load_track("C"), np.random.default_rng(0), ffc=False)
     rover.reset(4.58421238502277, -4.0041700985131, -1.30742387260371)
     rover.state[3:] = [0.02321215046596422, 0.09353139874132048, 1.299999999999999,
                        1.299999999999999, -0.015637801716865428, -0.015637801716865428]
     n_sub = round(0.1 * rover.params.integration.rate_hz)
+    # wheel commands 1.3 rad/s right, 0.003 rad/s left (the FFC off)
+    b, r = rover.half_track_m, rover.radius_m
+    v_right, v_left = 1.3 * r, 0.003 * r
+    u_sv, u_sw = 0.5 * (v_right + v_left), (v_left - v_right) / (2.0 * b)
     for _ in range(20):
-        _substeps(rover.state, np.array([1.3, 1.3, 0.003, 0.003]), n_sub, 0.1 / n_sub,
-                  rover._p, *rover._tabs, rover._grid, *rover._field_args(), rover.wheel_out)
+        _rover_tick(rover.state, rover.slip_hat, rover.omega_cmd, u_sv, u_sw, np.zeros(2), 0.1,
+                    n_sub, rover._q, rover._p, *rover._tabs, rover._grid, *rover._field_args(),
+                    rover.wheel_out, rover._meas)
+        np.testing.assert_allclose(rover.omega_cmd, [1.3, 1.3, 0.003, 0.003], rtol=1e-12)
         assert abs(rover.v_s) < 0.1 and abs(rover.w_s) < 0.5
 
 

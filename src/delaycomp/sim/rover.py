@@ -231,9 +231,57 @@ def _phi_under_wheels(x, y, psi, p, meta, keys, slots, data, out):
 
 
 @njit(cache=True)
-def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, grid, meta, keys,
-              slots, data, out):
-    """Advance ``state`` = [x, y, psi, v, r, omega_0..3] by ``n_sub`` steps of ``dt`` s.
+def _wheel_commands(u_sv, u_sw, slip_hat, q, p, out):
+    """Wheel angular-speed commands (rad/s) into ``out`` (FR, RR, FL, RL) for ``u_s``.
+
+    Inverse of E(b): ``v_rd = u_sv - b u_sw``, ``v_ld = u_sv + b u_sw``; the FFC (``q[0]``
+    nonzero) divides each side's command by ``1 - s_hat`` (the estimated slip of that side);
+    clipped to the motor's ``q[1]`` rad/s. ``p``: the rover's kernel parameters (``Rover._p``).
+    """
+    b, r, wmax = p[2], p[5], q[1]
+    v_right, v_left = u_sv - b * u_sw, u_sv + b * u_sw
+    if q[0] != 0.0:
+        v_right /= 1.0 - slip_hat[0]
+        v_left /= 1.0 - slip_hat[1]
+    w_right = min(max(v_right / r, -wmax), wmax)
+    w_left = min(max(v_left / r, -wmax), wmax)
+    out[0] = w_right
+    out[1] = w_right
+    out[2] = w_left
+    out[3] = w_left
+
+
+@njit(cache=True)
+def _slip_estimate(slip_hat, v_meas, w_meas, dt_s, q, p, state):
+    """Low-pass the measured slip of each side, ``1 - v_side / (r omega_side)``.
+
+    Taken in the side's rolling direction (a side driving backward slips as one driving
+    forward does, as the contact model :func:`_slip` takes it); both signs are kept (driving
+    slip and the inner side's skid in turns with forward speed), clipped to
+    ``max_slip_compensated`` (``q[3]``), time constant ``q[2]`` s. No estimate is taken from a
+    side whose rim moves slower than 1 cm/s.
+    """
+    a = dt_s / (q[2] + dt_s)
+    b, r, s_max = p[2], p[5], q[3]
+    for side in range(2):
+        if side == 0:
+            ground, rim = v_meas - b * w_meas, 0.5 * r * (state[5] + state[6])
+        else:
+            ground, rim = v_meas + b * w_meas, 0.5 * r * (state[7] + state[8])
+        if abs(rim) > 0.01:
+            s = min(max(math.copysign(1.0, rim) * (rim - ground) / abs(rim), -s_max), s_max)
+            slip_hat[side] += a * (s - slip_hat[side])
+
+
+@njit(cache=True)
+def _rover_tick(state, slip_hat, omega_cmd, u_sv, u_sw, noise, dt_s, n_sub, q, p, dp_tab,
+                t_tab, fy_tab, g, z_tab, grid, meta, keys, slots, data, out, meas):
+    """One tick of the rover: the wheel commands for ``u_s`` (:func:`_wheel_commands`) into
+    ``omega_cmd``; ``state`` = [x, y, psi, v, r, omega_0..3] advanced by ``n_sub`` substeps of
+    ``dt_s / n_sub`` s; the measurement into ``meas`` = [v, w] (paper convention, plus ``q[4],
+    q[5]`` times the two standard normal draws ``noise``) and the slip estimate from it
+    (:func:`_slip_estimate`). The substeps are written out here, not called: numba optimises
+    a kernel's callees again inside it, which for the substeps cost 1.6 s more compilation.
 
     ``dp_tab, t_tab, fy_tab, g`` are the tables at the wheel load (``TerrainTable.at_load``),
     ``z_tab, grid`` the sinkage table and its grids (``TerrainTable.kernel_args``).
@@ -243,6 +291,8 @@ def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, g
     the motor torque, then ``J domega/dt = +-tau_max - T_soil`` (implicit in T_soil).
     ``out`` receives per wheel: slip, drawbar pull (N), torque (N m), sinkage (m), phi (rad).
     """
+    _wheel_commands(u_sv, u_sw, slip_hat, q, p, omega_cmd)
+    dt = dt_s / n_sub
     half_b, half_l, load, r_w, u0 = p[2], p[3], p[4], p[5], p[6]
     tau_w, j_w, tau_max = p[7], p[8], p[9]
     phi = np.empty(4)
@@ -309,61 +359,6 @@ def _substeps(state, omega_cmd, n_sub, dt, p, dp_tab, t_tab, fy_tab, g, z_tab, g
         out[3, i] = interp_table(z_tab, grid[0], grid[1], grid[2], grid[3], grid[4], grid[5], s,
                                  load, phi[i])
         out[4, i] = phi[i]
-
-
-@njit(cache=True)
-def _wheel_commands(u_sv, u_sw, slip_hat, q, p, out):
-    """Wheel angular-speed commands (rad/s) into ``out`` (FR, RR, FL, RL) for ``u_s``.
-
-    Inverse of E(b): ``v_rd = u_sv - b u_sw``, ``v_ld = u_sv + b u_sw``; the FFC (``q[0]``
-    nonzero) divides each side's command by ``1 - s_hat`` (the estimated slip of that side);
-    clipped to the motor's ``q[1]`` rad/s. ``p``: the rover's kernel parameters (``Rover._p``).
-    """
-    b, r, wmax = p[2], p[5], q[1]
-    v_right, v_left = u_sv - b * u_sw, u_sv + b * u_sw
-    if q[0] != 0.0:
-        v_right /= 1.0 - slip_hat[0]
-        v_left /= 1.0 - slip_hat[1]
-    w_right = min(max(v_right / r, -wmax), wmax)
-    w_left = min(max(v_left / r, -wmax), wmax)
-    out[0] = w_right
-    out[1] = w_right
-    out[2] = w_left
-    out[3] = w_left
-
-
-@njit(cache=True)
-def _slip_estimate(slip_hat, v_meas, w_meas, dt_s, q, p, state):
-    """Low-pass the measured slip of each side, ``1 - v_side / (r omega_side)``.
-
-    Taken in the side's rolling direction (a side driving backward slips as one driving
-    forward does, as the contact model :func:`_slip` takes it); both signs are kept (driving
-    slip and the inner side's skid in turns with forward speed), clipped to
-    ``max_slip_compensated`` (``q[3]``), time constant ``q[2]`` s. No estimate is taken from a
-    side whose rim moves slower than 1 cm/s.
-    """
-    a = dt_s / (q[2] + dt_s)
-    b, r, s_max = p[2], p[5], q[3]
-    for side in range(2):
-        if side == 0:
-            ground, rim = v_meas - b * w_meas, 0.5 * r * (state[5] + state[6])
-        else:
-            ground, rim = v_meas + b * w_meas, 0.5 * r * (state[7] + state[8])
-        if abs(rim) > 0.01:
-            s = min(max(math.copysign(1.0, rim) * (rim - ground) / abs(rim), -s_max), s_max)
-            slip_hat[side] += a * (s - slip_hat[side])
-
-
-@njit(cache=True)
-def _rover_tick(state, slip_hat, omega_cmd, u_sv, u_sw, noise, dt_s, n_sub, q, p, dp_tab,
-                t_tab, fy_tab, g, z_tab, grid, meta, keys, slots, data, out, meas):
-    """One tick of the rover: wheel commands (:func:`_wheel_commands`) into ``omega_cmd``,
-    ``n_sub`` substeps (:func:`_substeps`), the measurement into ``meas`` = [v, w] (paper
-    convention, plus ``q[4], q[5]`` times the two standard normal draws ``noise``) and the
-    slip estimate from it (:func:`_slip_estimate`)."""
-    _wheel_commands(u_sv, u_sw, slip_hat, q, p, omega_cmd)
-    _substeps(state, omega_cmd, n_sub, dt_s / n_sub, p, dp_tab, t_tab, fy_tab, g, z_tab, grid,
-              meta, keys, slots, data, out)
     meas[0] = state[3] + q[4] * noise[0]
     meas[1] = -state[4] + q[5] * noise[1]
     _slip_estimate(slip_hat, meas[0], meas[1], dt_s, q, p, state)

@@ -14,6 +14,7 @@ it starts to oscillate, :mod:`delaycomp.sim.grip`).
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -125,21 +126,16 @@ class HapticMaster:
 
     def _discretise(self, factor: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per joint: the state transition ``phi`` (2, 2), the input matrix ``gam`` (2, 2)
-        over one tick and the coefficients ``(Cbar, K, B, m, k)``; stacked over the joints."""
+        over one tick (:func:`_joint_transition`) and the coefficients ``(Cbar, K, B, m,
+        k)``; stacked over the joints."""
         phi, gam, coef = [], [], []
         for j, K0, B0 in zip(self.joints, *self._relaxed, strict=True):
             K, B = K0 * factor, B0 * np.sqrt(factor)
             m = j.Mbar + B
             k = j.Cbar + K
-            # state [n, x]; inputs [c, u_m]
-            a = np.array([[-1.0 / self._lag_s, 0.0], [k / m, -k / m]])
-            b = np.array([[1.0 / self._lag_s, 0.0], [0.0, 1.0 / m]])
-            big = np.zeros((4, 4))
-            big[:2, :2] = a
-            big[:2, 2:] = b
-            e = expm(big * self.dt_s)
-            phi.append(e[:2, :2])
-            gam.append(e[:2, 2:])
+            phi_j, gam_j = _joint_transition(float(m), float(k), self._lag_s, self.dt_s)
+            phi.append(phi_j)
+            gam.append(gam_j)
             coef.append((j.Cbar, K, B, m, k))
         return np.array(phi), np.array(gam), np.array(coef, dtype=float)
 
@@ -169,6 +165,25 @@ class HapticMaster:
         """Advance one tick with the operator's decided ``command`` and master input ``u_m``."""
         _master_step(self.state, self.u_m, self._phi, self._gam, self._limits,
                      float(command[0]), float(command[1]), float(u_m[0]), float(u_m[1]))
+
+
+@lru_cache(maxsize=256)
+def _joint_transition(m: float, k: float, lag_s: float, dt_s: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``(phi, gam)`` of one joint over a tick of ``dt_s`` s: the exact discretisation (matrix
+    exponential) of state ``[n, x]`` with inputs ``[c, u_m]``, ``m`` the joint's mass plus the
+    arm's damping, ``k`` its damping plus the arm's stiffness. Computed once per process for
+    each set of numbers (a 4x4 ``expm`` takes milliseconds; every episode asks the same);
+    read-only."""
+    a = np.array([[-1.0 / lag_s, 0.0], [k / m, -k / m]])
+    b = np.array([[1.0 / lag_s, 0.0], [0.0, 1.0 / m]])
+    big = np.zeros((4, 4))
+    big[:2, :2] = a
+    big[:2, 2:] = b
+    e = expm(big * dt_s)
+    phi, gam = e[:2, :2].copy(), e[:2, 2:].copy()
+    phi.flags.writeable = gam.flags.writeable = False
+    return phi, gam
 
 
 @njit(cache=True)

@@ -2,17 +2,21 @@
 in one process, and a grid on all cores.
 
 Run: ``python benchmarks/bench_simulator.py [--clock wall|cpu] [--repeat 3] [--batch 32]
-[--no-grid]``. The first episode of each process also pays the numba compile/cache load, so
-one is run before timing. ``--clock cpu`` times with the process's CPU time
+[--no-grid] [--profile]``. The first episode of each process also pays the numba
+compile/cache load, so one is run before timing. ``--clock cpu`` times with the process's CPU time
 (``time.process_time``) instead of wall time: on a shared machine it does not count the time
 other processes hold the core. The grid runs in worker processes, so it is always timed on the
-wall clock.
+wall clock. ``--profile`` adds cProfile's own time of one ideal episode summed per module of
+the package (the profiler inflates small calls: the shares are the guide).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import cProfile
 import os
+import pstats
 import time
 
 from delaycomp.evaluate.grid import run_grid
@@ -69,12 +73,35 @@ def grid() -> None:
           f"{wall:.1f} s (wall) -> {total / wall:.0f}x real time")
 
 
+def profile() -> None:
+    """cProfile of one ideal episode (track C, operator 1; a warm one first): own time per
+    module, the largest four functions of each."""
+    cfg = EpisodeConfig.make(track="C", operator="1", case="ideal")
+    run_episode(cfg)
+    prof = cProfile.Profile()
+    prof.enable()
+    run_episode(cfg)
+    prof.disable()
+    stats = pstats.Stats(prof)
+    per_module, per_function = collections.Counter(), collections.defaultdict(list)
+    for (path, _line, name), (_cc, _nc, own_s, _cum, _callers) in stats.stats.items():
+        module = path.split("/delaycomp/")[-1] if "/delaycomp/" in path else "numpy, other"
+        per_module[module] += own_s
+        per_function[module].append((own_s, name))
+    print(f"cProfile of one ideal episode: {stats.total_tt:.3f} s in all, own time per module")
+    for module, own_s in per_module.most_common(16):
+        top = ", ".join(f"{n} {t * 1e3:.0f}" for t, n in sorted(per_function[module])[::-1][:4])
+        print(f"  {module:28s} {own_s * 1e3:5.0f} ms {own_s / stats.total_tt:5.1%}  ({top})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs of the one episode")
     parser.add_argument("--batch", type=int, default=32, help="episodes of the batch (0: none)")
     parser.add_argument("--no-grid", action="store_true", help="skip the grid")
+    parser.add_argument("--profile", action="store_true",
+                        help="also cProfile one episode (own time per module)")
     args = parser.parse_args()
     clock = CLOCKS[args.clock]
     print(f"{args.clock} clock, load average {os.getloadavg()[0]:.1f}")
@@ -83,6 +110,8 @@ def main() -> None:
         batch(clock, args.batch)
     if not args.no_grid:
         grid()
+    if args.profile:
+        profile()
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from typing import Any
 
 import delaycomp
 from delaycomp.files import WriteError, environment_error, make_folder
+from delaycomp.workers import cpu_time_s
 
 __all__ = ["StageCache", "StageResult", "stage_key", "code_sha256", "UNREADABLE"]
 
@@ -57,6 +58,9 @@ class StageResult:
     cached: bool
     wall_s: float
     info: dict[str, Any]
+    #: CPU time, s, of this process and its ended workers (:func:`~delaycomp.workers.
+    #: cpu_time_s`) while the stage was built; None for a stage cached before it was recorded.
+    cpu_s: float | None = None
 
 
 #: What reading a damaged cached stage raises (JSON, Parquet, safetensors, missing files).
@@ -77,10 +81,13 @@ class StageCache:
         self.log = log
 
     def run(self, name: str, inputs: dict[str, Any],
-            build: Callable[[Path], dict[str, Any] | None]) -> StageResult:
+            build: Callable[[Path], dict[str, Any] | None],
+            spent: tuple[float, float] = (0.0, 0.0)) -> StageResult:
         """Return the stage's folder, building it with ``build(folder)`` if not cached.
 
         ``build`` may return a JSON-able dict of facts about the result (kept as ``info``).
+        ``spent``: wall and CPU time, s, of the stage's work done before ``build`` (e.g. in a
+        pool shared with other stages), added to what ``build`` takes.
 
         Raises
         ------
@@ -96,13 +103,14 @@ class StageCache:
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir(parents=True)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), cpu_time_s()
         try:
             info = build(tmp) or {}
-            wall = time.perf_counter() - start
+            wall = time.perf_counter() - start + spent[0]
+            cpu = cpu_time_s() - start_cpu + spent[1]
             (tmp / "stage.json").write_text(json.dumps(
-                {"stage": name, "key": key, "inputs": inputs, "wall_s": wall, "info": info},
-                indent=2, default=str))
+                {"stage": name, "key": key, "inputs": inputs, "wall_s": wall, "cpu_s": cpu,
+                 "info": info}, indent=2, default=str))
             tmp.rename(final)
         except BaseException as err:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -110,14 +118,16 @@ class StageCache:
             if line is not None:
                 raise WriteError(f"{line} (stage {name})") from None
             raise
-        return StageResult(name, key, final, False, wall, info)
+        return StageResult(name, key, final, False, wall, info, cpu)
 
     def _cached(self, name: str, key: str, final: Path) -> StageResult | None:
         if not final.exists():
             return None
         try:
             meta = json.loads((final / "stage.json").read_text(encoding="utf-8"))
-            return StageResult(name, key, final, True, float(meta["wall_s"]), dict(meta["info"]))
+            cpu = meta.get("cpu_s")
+            return StageResult(name, key, final, True, float(meta["wall_s"]), dict(meta["info"]),
+                               None if cpu is None else float(cpu))
         except UNREADABLE as err:
             self.discard(final, err)
             return None

@@ -12,6 +12,8 @@
 - :func:`signals_as_interrupt` makes SIGTERM and SIGHUP raise :class:`Terminated` (a
   ``KeyboardInterrupt``) in the main thread, so a ``kill PID`` or a closed terminal stops a
   command as Ctrl-C does: workers stopped, what was kept said, exit status 130.
+- :func:`cpu_time_s` is the CPU time of this process and of its children that have ended (the
+  workers of every pool that was shut down), the measure of a stage's CPU time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import resource
 import signal
 import socket
 import sys
@@ -28,8 +31,8 @@ from collections.abc import Iterator
 
 from delaycomp import files
 
-__all__ = ["watch_parent", "owner", "owner_alive", "signals_as_interrupt", "Terminated",
-           "PARENT_SIGNAL", "POLL_S", "ORPHANED_EXIT"]
+__all__ = ["cpu_time_s", "watch_parent", "owner", "owner_alive", "signals_as_interrupt",
+           "Terminated", "PARENT_SIGNAL", "POLL_S", "ORPHANED_EXIT"]
 
 #: Signal the kernel sends a worker when its parent dies (a user signal: a plain SIGTERM
 #: from the pool's own shutdown keeps its usual meaning).
@@ -73,6 +76,14 @@ def _exit_orphaned() -> None:
         with contextlib.suppress(OSError):
             tmp.unlink()
     os._exit(ORPHANED_EXIT)
+
+
+def cpu_time_s() -> float:
+    """User + system CPU time, s, of this process and of its ended, waited-for children (a
+    pool's workers count once the pool has shut down; a Dask cluster's workers never)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def owner() -> tuple[str, int]:

@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from delaycomp.config import ConfigError
@@ -184,3 +185,54 @@ def test_a_dask_task_whose_grid_has_ended_stops_and_writes_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
     done = grid._run_chunk(configs[:1], str(tmp_path), False, False, owner())  # alive: runs
     assert len(done) == 1 and len(list(tmp_path.glob("*.json"))) == 1
+
+
+def _mixed_configs(models) -> list[EpisodeConfig]:
+    """Runs of every kind a study mixes (ideal, delayed, conv, a learned predictor and its
+    robust combination, the oracle, wave variables, a predictive display), two seeds each."""
+    from delaycomp.sim.channel import parse_delay
+
+    delay = parse_delay("1.0+-0.25")
+    kinds = [dict(case="ideal"), dict(case="delayed"),
+             dict(case="predicted", predictor="conv"),
+             dict(case="predicted", predictor="pilstm", predictor_options={"models": models}),
+             dict(case="predicted", predictor="robust-pilstm",
+                  predictor_options={"models": models}),
+             dict(case="oracle"), dict(case="wave"),
+             dict(case="delayed", display="predicted")]
+    return [EpisodeConfig.make(None if k["case"] == "ideal" else delay, track="A",
+                               operator=str(1 + s), seed=s, max_time_s=18.0 + 4 * s, **k)
+            for k in kinds for s in range(2)]
+
+
+def test_a_grid_in_lock_step_gives_every_run_as_run_alone(tmp_path):
+    """Lock-step pools (here and in workers, runs of one predictor sharing a pool, some
+    slots taking a second run) give each run's summary and log exactly as run alone, and
+    each run's files."""
+    from delaycomp.session.episodes import run_episode
+    from tests.predict.checkpoints import write_models
+
+    configs = _mixed_configs(str(write_models(tmp_path / "models")))
+    alone = [run_episode(c) for c in configs]
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        got = run_grid(configs, jobs=jobs, out_dir=out, keep_logs=True)
+        assert _rows(got) == _rows([(r.summary, None) for r in alone])
+        for (_, result), want in zip(got, alone, strict=True):
+            assert result.config == want.config
+            for name, column in want.log.items():
+                assert np.array_equal(result.log[name], column, equal_nan=True), name
+        assert len(list(out.glob("*.json"))) == len(configs)
+
+
+def test_chunks_keep_runs_of_one_predictor_together():
+    from delaycomp.sim.channel import parse_delay
+
+    delay = parse_delay("1.25")
+    configs = [EpisodeConfig.make(delay, track="A", operator="1", seed=s, case="predicted",
+                                  predictor=p) for s in range(3) for p in ("conv", "extrapolate")]
+    chunks = grid._chunks(configs, 2)
+    assert sorted(i for c in chunks for i in c) == list(range(6))
+    assert [{configs[i].predictor for i in c} for c in chunks] == [{"conv"}, {"extrapolate"}]
+    assert sorted(len(c) for c in grid._chunks(configs, 4)) == [1, 1, 2, 2]
+    assert len(grid._chunks(configs[:2], 8)) == 2  # never an empty task

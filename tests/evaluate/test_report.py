@@ -69,3 +69,26 @@ def test_a_mean_share_over_some_operators_says_how_many():
     assert _mean_share(row, 5) == "40 (3 of 5 operators)"
     assert _mean_share(row | {"operators_clear": 5}, 5) == pytest.approx(40.0)
     assert _mean_share(row | {"delay_clear": False, "operators_clear": 0}, 5) == WITHIN_NOISE
+
+
+def test_the_run_table_has_each_stages_wall_and_cpu_time_and_the_totals(tmp_path):
+    from delaycomp.cache import StageResult
+    from delaycomp.evaluate.report import _run_table
+
+    stages = [StageResult("logs", "k1", tmp_path / "logs-k1", True, 30.0, {}, 50.0),
+              StageResult("dataset", "k2", tmp_path / "dataset-k2", False, 2.0, {}, 1.5),
+              StageResult("closed-loop", "k3", tmp_path / "closed-loop-k3", False, 10.0, {},
+                          19.0)]
+    doc = _Doc()
+    _run_table(doc, stages, wall_s=13.0, cpu_s=21.0)
+    header, rows = next(b for kind, b in doc.blocks if kind == "table")
+    assert header[3:] == ["wall time (s)", "CPU time (s)", "CPU / wall"]
+    assert rows[0] == ["logs", "logs-k1", "yes", "30.0", "50.0", "1.7"]
+    assert rows[2] == ["closed-loop", "closed-loop-k3", "no", "10.0", "19.0", "1.9"]
+    assert rows[3] == ["stages built in this run", "", "", "12.0", "20.5", "1.7"]  # not logs
+    assert rows[4] == ["this run (total)", "", "", "13.0", "21.0", "1.6"]
+    old = [StageResult("logs", "k1", tmp_path / "logs-k1", False, 30.0, {})]  # no CPU time
+    doc = _Doc()
+    _run_table(doc, old, wall_s=31.0, cpu_s=None)
+    _, rows = next(b for kind, b in doc.blocks if kind == "table")
+    assert rows[0][4:] == ["n/a", "n/a"] and rows[1][4] == "n/a"

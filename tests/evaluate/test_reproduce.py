@@ -353,3 +353,61 @@ def test_display_cases_cross_a_compared_case_with_a_display(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_reproduce_profile(profile)
     assert len(str(err.value).splitlines()) == 1 and "display_cases" in str(err.value)
+
+
+def _two_model_pipeline(tmp_path, data_dir, jobs: int):
+    """A pipeline with the models pilstm and gru (window 10, 2 epochs) on the data set
+    ``data_dir``, as if its ``dataset`` stage had run."""
+    from delaycomp.cache import StageResult
+    from delaycomp.evaluate.reproduce import Pipeline, load_reproduce_profile
+
+    tmp_path.mkdir()
+    profile = write_profile(tmp_path, 2)
+    training = tmp_path / "micro_training.toml"
+    training.write_text(training.read_text().replace("window = 50", "window = 10"))
+    profile.write_text(profile.read_text() + '[[model]]\nname = "gru"\ncell = "gru"\n')
+    pipe = Pipeline(load_reproduce_profile(profile), tmp_path / f"out{jobs}", jobs=jobs,
+                    log=lambda m: None)
+    pipe.results["dataset"] = StageResult("dataset", "0" * 16, data_dir, True, 0.0, {})
+    return pipe
+
+
+def test_networks_trained_in_one_pool_equal_those_trained_one_by_one(tmp_path):
+    """Every network of the uncached training stages trains in one pool: the weights equal
+    those trained one after the other in this process, each stage has a share of the pool's
+    wall and CPU time, and a second run finds every stage cached."""
+    from safetensors.torch import load_file
+
+    from delaycomp.data.datasets import (
+        DatasetSpec,
+        SourceSpec,
+        build_dataset,
+        synthetic_logs,
+        write_dataset,
+    )
+    from delaycomp.evaluate.reproduce import train_stage
+    from delaycomp.signals import COUPLING_VARIABLES
+
+    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=3.0,
+                                         duration_s=12.0),), tests=())
+    write_dataset(tmp_path / "data", build_dataset(spec, synthetic_logs(spec), "1.25"))
+    alone = _two_model_pipeline(tmp_path / "a", tmp_path / "data", jobs=1)
+    pooled = _two_model_pipeline(tmp_path / "b", tmp_path / "data", jobs=2)
+    got = {jobs: pipe.train() for jobs, pipe in ((1, alone), (2, pooled))}
+    assert list(got[2]) == ["pilstm", "gru"]
+    for model in got[2]:
+        for v in COUPLING_VARIABLES:
+            a = load_file(got[1][model].folder / f"{v}.safetensors")
+            b = load_file(got[2][model].folder / f"{v}.safetensors")
+            assert a.keys() == b.keys() and all(torch_equal(a[k], b[k]) for k in a), (model, v)
+        res = pooled.results[train_stage(model)]
+        assert not res.cached and res.cpu_s > 0 and res.wall_s > 0
+    assert not list(pooled.cache.root.glob(".*"))  # no staging folder left behind
+    pooled.train()
+    assert all(pooled.results[train_stage(m)].cached for m in got[2])
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return a.dtype == b.dtype and torch.equal(a, b)

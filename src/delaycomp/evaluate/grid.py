@@ -1,19 +1,26 @@
 """Many episodes in parallel, on local processes or a Dask cluster, with a progress bar.
 
-Two executors run the same task (:func:`_run_one`: one episode, its files written by the worker):
+A grid's runs are ordered by predictor and cut into about :data:`CHUNKS_PER_WORKER` tasks per
+worker (:func:`_chunks`); a task (:func:`_run_chunk`) steps its runs in lock-step
+(:func:`~delaycomp.session.episodes.iter_episodes`: pools of :data:`LOCKSTEP_SLOTS` episodes
+sharing one batched predictor per coupling variable, so a learned network runs once per tick for
+all of them) and writes each run's files as it ends. Each result equals the run alone
+(:func:`~delaycomp.session.episodes.run_episode`) bit for bit. Two executors run the tasks:
 
 - local processes (default): a pool of ``jobs`` fresh interpreters (:func:`process_pool`);
+  with one job the runs go through the same lock-step pools here, in this process;
 - a Dask distributed cluster (``scheduler="tcp://HOST:8786"``): the workers must have this
   package installed and see ``out_dir`` at the same path (a shared file system; with a
   ``LocalCluster`` that holds trivially). The scheduler reruns the episodes of a worker that
-  dies (Dask's ``allowed-failures``, 3 by default). Episodes go to the cluster in chunks, about
-  :data:`CHUNKS_PER_WORKER` per worker (:func:`_run_chunk`; chunk ``k`` holds runs ``k, k + n,
-  k + 2n, ...``): a Dask task costs milliseconds of scheduler, worker and client time, which on
-  short episodes (a 20 s episode takes about 60 ms) was a fifth of the work.
+  dies (Dask's ``allowed-failures``, 3 by default); a Dask task costs milliseconds of
+  scheduler, worker and client time, which on short episodes one per task was a fifth of the
+  work.
 
 Workers start with one compute thread each (set in the environment they start with, see
 :func:`process_pool`); the terrain tables are built (or loaded from their disk cache) and every
-delay trace is read before any worker starts.
+delay trace is read before any worker starts, and before a local pool starts one short episode
+of each kind of run in the grid compiles its numba kernels here (:func:`warm_kernels`), so the
+workers only load them from the on-disk cache instead of each compiling them at once.
 
 Ctrl-C stops everything at once: pending episodes are cancelled, running workers are terminated,
 their temporary files removed, and :class:`GridInterrupted` says how many runs were finished
@@ -23,6 +30,7 @@ their temporary files removed, and :class:`GridInterrupted` says how many runs w
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing
 import os
 import time
@@ -35,24 +43,34 @@ from tqdm import tqdm
 
 from delaycomp.config import ConfigError
 from delaycomp.files import FolderLock
-from delaycomp.session.episodes import EpisodeResult, run_episode, write_episode
+from delaycomp.session.episodes import (
+    EpisodeResult,
+    iter_episodes,
+    predictor_key,
+    run_episode,
+    write_episode,
+)
 from delaycomp.session.names import run_name
 from delaycomp.sim.channel import load_rtt_trace
 from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim.rover import load_rover_params, terrain_table_for
 from delaycomp.workers import owner, owner_alive, watch_parent
 
-__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes",
-           "GridInterrupted"]
+__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "warm_kernels",
+           "GridInterrupted", "CHUNKS_PER_WORKER", "LOCKSTEP_SLOTS", "WARM_UP_TIME_S"]
 
 #: Thread-count variables read by numpy's BLAS, numba and torch when they are imported.
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 
 
-#: Dask tasks per worker: few enough that the per-task cost vanishes, enough that workers
-#: finishing at different times leave little idle tail.
+#: Tasks per worker: few enough that a task's cost (a Dask task's milliseconds) vanishes and its
+#: runs fill lock-step pools, enough that workers finishing at different times leave little
+#: idle tail and the progress bar moves.
 CHUNKS_PER_WORKER = 8
+#: Episodes stepped together in one lock-step pool of a task
+#: (:func:`~delaycomp.session.episodes.iter_episodes`).
+LOCKSTEP_SLOTS = 16
 
 
 class GridInterrupted(KeyboardInterrupt):
@@ -115,13 +133,14 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _run_one(config: EpisodeConfig, out_dir: str | None, plots: bool, keep_log: bool,
-             grid_owner: tuple[str, int] | None = None,
-             ) -> tuple[dict[str, Any], EpisodeResult | None]:
-    result = run_episode(config)
+def _finish(result: EpisodeResult, out_dir: str | None, plots: bool, keep_log: bool,
+            grid_owner: tuple[str, int] | None = None,
+            ) -> tuple[dict[str, Any], EpisodeResult | None]:
+    """Write a finished run's files (with ``out_dir``); its summary, and the full result when
+    ``keep_log``."""
     if out_dir is not None:
         _check_owner(grid_owner)
-        stem = run_name(config)
+        stem = run_name(result.config)
         write_episode(result, out_dir, stem)
         if plots:
             from delaycomp.evaluate.episode_plots import plot_episode
@@ -138,12 +157,22 @@ def _check_owner(grid_owner: tuple[str, int] | None) -> None:
 
 
 def _run_chunk(configs: Sequence[EpisodeConfig], *task_args) -> list:
-    """:func:`_run_one` for each of ``configs`` in turn (one Dask task)."""
-    out = []
-    for c in configs:
-        _check_owner(task_args[-1])
-        out.append(_run_one(c, *task_args))
+    """``configs`` in lock-step (:func:`~delaycomp.session.episodes.iter_episodes`, pools of
+    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends (one task)."""
+    _check_owner(task_args[-1])
+    out: list = [None] * len(configs)
+    for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
+        out[i] = _finish(result, *task_args)
     return out
+
+
+def _chunks(configs: Sequence[EpisodeConfig], n_tasks: int) -> list[list[int]]:
+    """``n_tasks`` slices of about equal length of the runs' indices ordered by predictor
+    (:func:`~delaycomp.session.episodes.predictor_key`, the grid's order within one): a task's
+    runs mostly share a predictor, so they share lock-step pools."""
+    order = sorted(range(len(configs)), key=lambda i: predictor_key(configs[i]))
+    bounds = [round(k * len(order) / n_tasks) for k in range(n_tasks + 1)]
+    return [order[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False) if hi > lo]
 
 
 def _prepare(configs: Sequence[EpisodeConfig]) -> None:
@@ -154,6 +183,30 @@ def _prepare(configs: Sequence[EpisodeConfig]) -> None:
     for path in {s.trace_path for c in configs for s in (c.forward_delay, c.backward_delay)
                  if s.trace_path is not None}:
         load_rtt_trace(path)
+
+
+#: Simulated time of a warm-up episode, s: past the operator's first latency reading (20 views
+#: and a moving hand) and the learned predictors' first full window (50 rows at 10 Hz).
+WARM_UP_TIME_S = 20.0
+
+_warmed: set[str] = set()  # kinds of run whose kernels this process has compiled or loaded
+
+
+def warm_kernels(configs: Sequence[EpisodeConfig]) -> int:
+    """Run one :data:`WARM_UP_TIME_S` episode of each kind of run in ``configs`` (case,
+    predictor and its options, display, plant files) not yet warmed in this process, so that
+    numba's on-disk cache holds every kernel they compile before workers start; returns how
+    many it ran. The episodes are thrown away (each run's streams come from its own config)."""
+    ran = 0
+    for c in configs:
+        kind = json.dumps([c.case, predictor_key(c), c.display, c.rover_config,
+                           c.haptic_config, c.control_config], default=str)
+        if kind in _warmed:
+            continue
+        run_episode(c.model_copy(update={"max_time_s": min(c.max_time_s, WARM_UP_TIME_S)}))
+        _warmed.add(kind)
+        ran += 1
+    return ran
 
 
 @contextlib.contextmanager
@@ -183,7 +236,7 @@ def _executor(jobs: int, scheduler: str | None) -> Iterator[tuple[Executor, int]
         client.close()
 
 
-def _stop(executor: Executor, futures: dict[Future, range]) -> None:
+def _stop(executor: Executor, futures: dict[Future, Any]) -> None:
     """Cancel what has not started and end the workers now (Ctrl-C)."""
     for f in futures:
         f.cancel()
@@ -240,17 +293,19 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
         If the scheduler cannot be reached.
     """
     _prepare(configs)
+    jobs = jobs or default_jobs()
+    if scheduler is None and jobs > 1 and len(configs) > 1:
+        warm_kernels(configs)
     start_ns = time.time_ns()
     out = None if out_dir is None else str(out_dir)
-    jobs = jobs or default_jobs()
     results: list = [None] * len(configs)
     bar = tqdm(total=len(configs), desc=desc, unit="run", disable=len(configs) < 2)
     lock = contextlib.nullcontext() if out is None else FolderLock(out, "output folder")
     with lock:
         try:
             if scheduler is None and (jobs == 1 or len(configs) == 1):
-                for i, c in enumerate(configs):
-                    results[i] = _run_one(c, out, plots, keep_logs)
+                for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
+                    results[i] = _finish(result, out, plots, keep_logs)
                     bar.update()
             else:
                 _run_parallel(configs, results, bar, min(jobs, len(configs)), scheduler,
@@ -265,14 +320,9 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
 def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
                   task_args: tuple) -> None:
     with _executor(jobs, scheduler) as (executor, workers):
-        # One episode per task locally; on a cluster about CHUNKS_PER_WORKER tasks per worker,
-        # each taking every n-th run, so that tasks mix the grid's long and short episodes
-        # (runs of one case lie side by side) and take about the same time.
-        n_tasks = len(configs) if scheduler is None else min(len(configs),
-                                                              CHUNKS_PER_WORKER * workers)
-        futures: dict[Future, range] = {}
+        futures: dict[Future, list[int]] = {}
         try:
-            chunks = [range(k, len(configs), n_tasks) for k in range(n_tasks)]
+            chunks = _chunks(configs, min(len(configs), CHUNKS_PER_WORKER * workers))
             futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
                        chunk for chunk in chunks}
             for f in as_completed(futures):

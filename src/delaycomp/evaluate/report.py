@@ -417,22 +417,52 @@ def _figures(doc: _Doc, open_loop: OpenLoopResult, closed: ClosedLoopResult,
           "slip")
 
 
+def _time_row(label: str, folder: str, cached: str, wall_s: float,
+              cpu_s: float | None) -> list[Any]:
+    ratio = "n/a" if cpu_s is None or wall_s <= 0 else cpu_s / wall_s
+    return [label, folder, cached, wall_s, "n/a" if cpu_s is None else cpu_s, ratio]
+
+
+def _run_table(doc: _Doc, stages: Sequence[StageResult], wall_s: float,
+               cpu_s: float | None) -> None:
+    """Each stage's wall and CPU time (its own process and its local workers), the sum over
+    the stages built in this run, and this run's own totals."""
+    doc.h(2, "Run")
+    doc.p("Wall and CPU time of each stage when it was built (a cached stage's from the run "
+          "that built it). CPU time is this process's and its local worker processes' (user + "
+          "system; not a Dask cluster's workers); CPU / wall is how many cores a stage kept "
+          "busy. The training stages share one pool: each has the pool's time in proportion to "
+          "its networks' CPU time.")
+    rows = [_time_row(r.name, r.path.name, "yes" if r.cached else "no", r.wall_s, r.cpu_s)
+            for r in stages]
+    built = [r for r in stages if not r.cached]
+    if built:
+        cpus = [r.cpu_s for r in built]
+        rows.append(_time_row("stages built in this run", "", "", sum(r.wall_s for r in built),
+                              None if None in cpus else sum(cpus)))
+    rows.append(_time_row("this run (total)", "", "", wall_s, cpu_s))
+    doc.table(["stage", "folder", "cached", "wall time (s)", "CPU time (s)", "CPU / wall"],
+              rows, digits=1)
+
+
 def write_report(prof: Any, out: Path, stages: Sequence[StageResult], *, table2: Table2,
                  open_loop: OpenLoopResult, closed_loop: ClosedLoopResult,
                  held_out: HeldOutResult, track_maps: TrackMaps, wall_s: float,
-                 tuned: TunedProfile | None = None,
+                 cpu_s: float | None = None, tuned: TunedProfile | None = None,
                  table1_model: str = "pilstm_table1") -> Path:
     """Write ``report.md``, ``report.html``, the tables (CSV) and figures into ``out``.
 
-    ``prof`` is the reproduction profile, ``stages`` the cache facts of every stage; with
+    ``prof`` is the reproduction profile, ``stages`` the cache facts of every stage,
+    ``wall_s`` and ``cpu_s`` the whole run's wall and CPU time (s, workers included); with
     ``tuned``, the found hyperparameters beside Table I and the Delta_n of the model
     ``table1_model`` (trained with the profile's own rows) beside the tuned PiLSTM's."""
     paper = paper_results()
     doc = _Doc()
     doc.h(1, "delaycomp: reproduction of Abubakar et al. (arXiv 2402.16587)")
     doc.p(f"Profile '{prof.name}': {prof.description}. Generated "
-          f"{dt.datetime.now().isoformat(timespec='seconds')} in {wall_s:.0f} s wall time "
-          "(cached stages count their original time below).")
+          f"{dt.datetime.now().isoformat(timespec='seconds')} in {wall_s:.0f} s wall time"
+          + ("" if cpu_s is None else f" and {cpu_s:.0f} s CPU time")
+          + " (cached stages count their original time below).")
     if prof.training_profile != "paper":  # the training profile sets the network sizes
         doc.p("This profile trains smaller networks for fewer epochs than the paper's Table I "
               "to fit a 2-core machine in minutes; `delaycomp reproduce --profile paper` uses "
@@ -452,10 +482,7 @@ def write_report(prof: Any, out: Path, stages: Sequence[StageResult], *, table2:
     _table4(doc, closed_loop, prof, paper, out)
     _held_out(doc, held_out, prof.generalisation, out)
     _figures(doc, open_loop, closed_loop, track_maps, prof.operators, out)
-    doc.h(2, "Run")
-    doc.table(["stage", "folder", "cached", "wall time (s)"],
-              [[r.name, r.path.name, "yes" if r.cached else "no", r.wall_s]
-               for r in stages], digits=1)
+    _run_table(doc, stages, wall_s, cpu_s)
     doc.p("Experiment profile:")
     doc.code(prof.model_dump_json(indent=1, by_alias=True))
     doc.p("Versions:")
@@ -465,6 +492,7 @@ def write_report(prof: Any, out: Path, stages: Sequence[StageResult], *, table2:
     write_text(out / "config.json", json.dumps({
         "profile": prof.model_dump(mode="json", by_alias=True),
         "stages": {r.name: {"key": r.key, "folder": r.path.name, "wall_s": r.wall_s,
-                            "cached": r.cached} for r in stages},
+                            "cpu_s": r.cpu_s, "cached": r.cached} for r in stages},
+        "wall_s": wall_s, "cpu_s": cpu_s,
         "versions": versions()}, indent=2))
     return out / "report.md"

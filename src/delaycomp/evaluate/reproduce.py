@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -189,15 +190,23 @@ def _train_one(dataset_dir: str, variable: str, profile_name: str, config: str |
     raised = row.depth < MIN_DEPTH[cell]
     if raised:
         row = row.model_copy(update={"depth": MIN_DEPTH[cell]})
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     result = train(read_dataset(dataset_dir), variable, profile, cell=cell, hyperparameters=row,
                    progress=False)
     save_checkpoint(Path(out_dir) / variable, result.model, result.meta)
     write_history(Path(out_dir) / f"{variable}_history", result.history)
     return {"variable": variable, "wall_s": time.perf_counter() - start,
+            "cpu_s": time.process_time() - start_cpu,
             "best_epoch": result.meta.best_epoch, "epochs_run": result.meta.epochs_run,
             "best_val_loss": result.meta.best_val_loss, "depth": row.depth,
             "depth_raised": raised}
+
+
+def _move_files(staging: Path, folder: Path) -> None:
+    """Move the files of the staging folder ``staging`` into ``folder``; remove ``staging``."""
+    for path in sorted(staging.iterdir()):
+        path.rename(folder / path.name)
+    staging.rmdir()
 
 
 def _tune_one(dataset_dir: str, variable: str, profile_name: str, config: str | None,
@@ -255,14 +264,15 @@ class Pipeline:
 
     # -- helpers -----------------------------------------------------------------------------
     def _run(self, name: str, inputs: dict[str, Any], build: Callable[[Path], Any],
-             artefact: type) -> Any:
-        """Run (or reuse) a stage whose ``build(folder)`` returns the artefact to save."""
+             artefact: type, spent: tuple[float, float] = (0.0, 0.0)) -> Any:
+        """Run (or reuse) a stage whose ``build(folder)`` returns the artefact to save
+        (``spent``: wall and CPU time of its work done before, :meth:`StageCache.run`)."""
         self.log(f"[{name}] ...")
 
         def build_and_save(folder: Path) -> None:
             build(folder).save(folder)
 
-        res = self.cache.run(name, inputs, build_and_save)
+        res = self.cache.run(name, inputs, build_and_save, spent)
         try:
             loaded = artefact.load(res.path)
         except UNREADABLE as err:  # a damaged cache entry; a fresh one that fails is a bug
@@ -457,20 +467,43 @@ class Pipeline:
             return [fn(*a) for a in args]
         return map_processes(fn, args, self.jobs)
 
-    def train(self) -> dict[str, TrainedModels]:
+    def _training_inputs(self, model: ModelSpec) -> tuple[str, str | None, dict[str, Any]]:
+        """Training profile (name, file) of ``model`` and the inputs of its stage."""
         from delaycomp.predict.training import load_profile
 
-        dataset_dir = str(self.results["dataset"].path)
-        out = {}
-        for model in self.models:
-            name, config = (self.training if model is not self.TABLE1_MODEL else
-                            (self.profile.training_profile, self.profile.training_config))
-            training = load_profile(name, config)
+        name, config = (self.training if model is not self.TABLE1_MODEL else
+                        (self.profile.training_profile, self.profile.training_config))
+        return name, config, {"dataset": self._key("dataset"),
+                              "training": load_profile(name, config).model_dump(
+                                  mode="json", by_alias=True),
+                              "cell": model.cell, "lambda": model.lam}
 
-            def build(folder: Path, model=model, name=name, config=config) -> TrainedModels:
-                args = [(dataset_dir, v, name, config, model.cell, model.lam, str(folder))
-                        for v in COUPLING_VARIABLES]
-                infos = self._map(_train_one, args)
+    def train(self) -> dict[str, TrainedModels]:
+        """Train every model's networks: those of every stage not cached go to one pool of
+        :attr:`jobs` processes together (one torch thread each, :func:`_train_one`), then
+        each stage takes its networks' files; the pool's wall and CPU time are shared out
+        over the stages by their networks' CPU time."""
+        plans = {m.name: (m, *self._training_inputs(m)) for m in self.models}
+        dataset_dir = str(self.results["dataset"].path)
+
+        def args(model: ModelSpec, name: str, config: str | None, folder: Path) -> list[tuple]:
+            return [(dataset_dir, v, name, config, model.cell, model.lam, str(folder))
+                    for v in COUPLING_VARIABLES]
+
+        pending = {n: self.cache.root / f".{train_stage(n)}-{stage_key(train_stage(n), p[3])}"
+                                        ".trained"
+                   for n, p in plans.items() if not self._on_disk(train_stage(n), p[3])}
+        trained, spent = self._train_together(
+            {n: args(*plans[n][:3], folder) for n, folder in pending.items()})
+        out = {}
+        for n, (model, name, config, inputs) in plans.items():
+
+            def build(folder: Path, n=n, model=model, name=name, config=config):
+                if n in trained:  # trained in the shared pool: take its files
+                    _move_files(pending.pop(n), folder)
+                    infos = trained.pop(n)
+                else:  # a damaged cached stage found only now: trained here
+                    infos = self._map(_train_one, args(model, name, config, folder))
                 for info in infos:
                     raised = (f", depth raised to {info['depth']} ({model.cell} needs it)"
                               if info["depth_raised"] else "")
@@ -478,11 +511,35 @@ class Pipeline:
                              f"best epoch {info['best_epoch']}/{info['epochs_run']}{raised}")
                 return TrainedModels(folder, infos)
 
-            out[model.name] = self._run(train_stage(model.name), {
-                "dataset": self._key("dataset"),
-                "training": training.model_dump(mode="json", by_alias=True),
-                "cell": model.cell, "lambda": model.lam}, build, TrainedModels)
+            out[n] = self._run(train_stage(n), inputs, build, TrainedModels,
+                               spent.get(n, (0.0, 0.0)))
         return out
+
+    def _on_disk(self, name: str, inputs: dict[str, Any]) -> bool:
+        return (self.cache.root / f"{name}-{stage_key(name, inputs)}").exists()
+
+    def _train_together(self, args: dict[str, list[tuple]]
+                        ) -> tuple[dict[str, list[dict]], dict[str, tuple[float, float]]]:
+        """Every network of ``args`` (stage -> :func:`_train_one` arguments, each writing
+        into its stage's staging folder) over one pool; the infos by stage and each stage's
+        share of the pool's wall and CPU time (in proportion to its networks' CPU time)."""
+        from delaycomp.workers import cpu_time_s
+
+        if not args:
+            return {}, {}
+        for folder in {Path(a[-1]) for calls in args.values() for a in calls}:
+            shutil.rmtree(folder, ignore_errors=True)  # an interrupted run's
+            folder.mkdir(parents=True)
+        flat = [(n, a) for n, calls in args.items() for a in calls]
+        start, start_cpu = time.perf_counter(), cpu_time_s()
+        infos = self._map(_train_one, [a for _, a in flat])
+        wall, cpu = time.perf_counter() - start, cpu_time_s() - start_cpu
+        by_stage: dict[str, list[dict]] = {n: [] for n in args}
+        for (n, _), info in zip(flat, infos, strict=True):
+            by_stage[n].append(info)
+        own = {n: sum(i["cpu_s"] for i in got) for n, got in by_stage.items()}
+        total = sum(own.values()) or 1.0
+        return by_stage, {n: (wall * c / total, cpu * c / total) for n, c in own.items()}
 
     def table2(self) -> Table2:
         from delaycomp.evaluate.offline import one_step_rmse
@@ -597,9 +654,10 @@ def reproduce(profile_name: str, out_dir: str | Path, *, jobs: int | None = None
 def _reproduce(pipe: Pipeline) -> Path:
     """Every stage of ``pipe``, then the report."""
     from delaycomp.evaluate.report import write_report
+    from delaycomp.workers import cpu_time_s
 
     profile, log = pipe.profile, pipe.log
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), cpu_time_s()
     pipe.logs()
     pipe.dataset()
     if profile.tune:
@@ -615,7 +673,8 @@ def _reproduce(pipe: Pipeline) -> Path:
                         table2=art["table2"], open_loop=art["open-loop"],
                         closed_loop=art["closed-loop"], held_out=art["generalisation"],
                         track_maps=art["track-maps"],
-                        wall_s=time.perf_counter() - start, tuned=art.get("tune"),
+                        wall_s=time.perf_counter() - start, cpu_s=cpu_time_s() - start_cpu,
+                        tuned=art.get("tune"),
                         table1_model=pipe.TABLE1_MODEL.name)
     log(f"report: {path} (and {path.with_suffix('.html').name})")
     return path

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +41,8 @@ from delaycomp.sim.tracks import Track
 from delaycomp.sim.vector import VectorLoop
 
 __all__ = ["EpisodeResult", "predictor_of", "episode_predictors", "batch_predictors",
-           "run_episode", "run_episodes", "write_episode"]
+           "run_episode", "run_episodes", "iter_episodes", "predictor_key",
+           "write_episode"]
 
 
 @dataclass
@@ -131,25 +132,39 @@ def run_episodes(configs: Sequence[EpisodeConfig], *, slots: int = 16,
     Runs with the same predictor (and options) share a pool: a
     :class:`~delaycomp.sim.vector.VectorLoop` whose slots take the next run when theirs ends,
     so each variable's learned network runs once per tick for all slots. Each result equals
-    :func:`run_episode` of its config; the results come in the order of ``configs``.
+    :func:`run_episode` of its config; the results come in the order of ``configs``
+    (:func:`iter_episodes` gives each one as it ends).
     """
+    results: list[EpisodeResult | None] = [None] * len(configs)
+    for i, result in iter_episodes(configs, slots=slots, table=table):
+        results[i] = result
+    return results
+
+
+def iter_episodes(configs: Sequence[EpisodeConfig], *, slots: int = 16,
+                  table: TerrainTable | None = None) -> Iterator[tuple[int, EpisodeResult]]:
+    """:func:`run_episodes`, yielding ``(index in configs, result)`` as each run ends (a
+    caller can write and drop each one: a pool's logs need not all be held at once)."""
     groups: dict[str, list[int]] = {}
     for i, c in enumerate(configs):
-        groups.setdefault(json.dumps(predictor_of(c).model_dump(), sort_keys=True, default=str),
-                          []).append(i)
-    results: list[EpisodeResult | None] = [None] * len(configs)
+        groups.setdefault(predictor_key(c), []).append(i)
     for c in configs:
         if c.case == "predicted":
             _check_conv_stable(c)
     for members in groups.values():
         group = [configs[i] for i in members]
-        for i, result in zip(members, _run_pool(group, slots, table), strict=True):
-            results[i] = result
-    return results
+        for j, result in _run_pool(group, slots, table):
+            yield members[j], result
+
+
+def predictor_key(config: EpisodeConfig) -> str:
+    """Text naming the predictor of a run (:func:`predictor_of`, its options included): runs
+    with equal keys can share a lock-step pool."""
+    return json.dumps(predictor_of(config).model_dump(), sort_keys=True, default=str)
 
 
 def _run_pool(configs: list[EpisodeConfig], slots: int,
-              table: TerrainTable | None) -> list[EpisodeResult]:
+              table: TerrainTable | None) -> Iterator[tuple[int, EpisodeResult]]:
     n = max(1, min(slots, len(configs)))
     pending = deque(range(len(configs)))
     owner = [pending.popleft() for _ in range(n)]  # which config each slot runs
@@ -158,7 +173,6 @@ def _run_pool(configs: list[EpisodeConfig], slots: int,
     obs, restart, idle = vector.reset(), [], set()
     for run in runs:
         run.start()
-    results: list[EpisodeResult | None] = [None] * len(configs)
     while len(idle) < n:
         commands = [None if o is None or i in restart else runs[i].command(o)
                     for i, o in enumerate(obs)]
@@ -168,7 +182,7 @@ def _run_pool(configs: list[EpisodeConfig], slots: int,
             end = None if tick is None else runs[i].record(tick)
             if end is None:
                 continue
-            results[owner[i]] = _result(configs[owner[i]], runs[i], *end)
+            yield owner[i], _result(configs[owner[i]], runs[i], *end)
             if pending:
                 owner[i] = pending.popleft()
                 runs[i] = _operator_run(configs[owner[i]], None, table, None)
@@ -177,7 +191,6 @@ def _run_pool(configs: list[EpisodeConfig], slots: int,
                 restart.append(i)
             else:
                 idle.add(i)
-    return results
 
 
 def write_episode(result: EpisodeResult, out_dir: str | Path, stem: str = "episode") -> Path:

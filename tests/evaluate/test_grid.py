@@ -225,14 +225,17 @@ def test_a_grid_in_lock_step_gives_every_run_as_run_alone(tmp_path):
         assert len(list(out.glob("*.json"))) == len(configs)
 
 
-def test_chunks_keep_runs_of_one_predictor_together():
+def test_tasks_keep_runs_of_one_predictor_together_longest_first():
     from delaycomp.sim.channel import parse_delay
 
     delay = parse_delay("1.25")
     configs = [EpisodeConfig.make(delay, track="A", operator="1", seed=s, case="predicted",
                                   predictor=p) for s in range(3) for p in ("conv", "extrapolate")]
-    chunks = grid._chunks(configs, 2)
-    assert sorted(i for c in chunks for i in c) == list(range(6))
+    chunks = grid._chunks(configs, workers=1)  # two tasks of 3 runs each (3 = 6 / (2 * 1))
     assert [{configs[i].predictor for i in c} for c in chunks] == [{"conv"}, {"extrapolate"}]
-    assert sorted(len(c) for c in grid._chunks(configs, 4)) == [1, 1, 2, 2]
-    assert len(grid._chunks(configs[:2], 8)) == 2  # never an empty task
+    ideal = _configs(n_seeds=25)  # 100 runs of one predictor, 2 workers: tasks of 25 runs
+    assert [len(c) for c in grid._chunks(ideal, workers=2)] == [25] * 4
+    big = _configs(n_seeds=200) + configs  # 806 runs: at most ceil(806 / 16) = 51 per task
+    tasks = grid._chunks(big, workers=2)
+    assert sorted(i for c in tasks for i in c) == list(range(len(big)))
+    assert [len(c) for c in tasks] == [50] * 16 + [3, 3]  # 800 in 16 tasks, longest first

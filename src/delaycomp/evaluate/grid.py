@@ -1,10 +1,10 @@
 """Many episodes in parallel, on local processes or a Dask cluster, with a progress bar.
 
-A grid's runs are ordered by predictor and cut into about :data:`CHUNKS_PER_WORKER` tasks per
-worker (:func:`_chunks`); a task (:func:`_run_chunk`) steps its runs in lock-step
-(:func:`~delaycomp.session.episodes.iter_episodes`: pools of :data:`LOCKSTEP_SLOTS` episodes
-sharing one batched predictor per coupling variable, so a learned network runs once per tick for
-all of them) and writes each run's files as it ends. Each result equals the run alone
+A grid's runs are grouped by predictor and cut into tasks (:func:`_chunks`); a task
+(:func:`_run_chunk`) steps its runs in lock-step (:func:`~delaycomp.session.episodes.
+iter_episodes`: pools of at most :data:`LOCKSTEP_SLOTS` episodes sharing one batched predictor
+per coupling variable, so a learned network runs once per tick for all of them) and writes each
+run's files as it ends. Each result equals the run alone
 (:func:`~delaycomp.session.episodes.run_episode`) bit for bit. Two executors run the tasks:
 
 - local processes (default): a pool of ``jobs`` fresh interpreters (:func:`process_pool`);
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import multiprocessing
 import os
 import time
@@ -166,13 +167,25 @@ def _run_chunk(configs: Sequence[EpisodeConfig], *task_args) -> list:
     return out
 
 
-def _chunks(configs: Sequence[EpisodeConfig], n_tasks: int) -> list[list[int]]:
-    """``n_tasks`` slices of about equal length of the runs' indices ordered by predictor
-    (:func:`~delaycomp.session.episodes.predictor_key`, the grid's order within one): a task's
-    runs mostly share a predictor, so they share lock-step pools."""
-    order = sorted(range(len(configs)), key=lambda i: predictor_key(configs[i]))
-    bounds = [round(k * len(order) / n_tasks) for k in range(n_tasks + 1)]
-    return [order[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False) if hi > lo]
+def _chunks(configs: Sequence[EpisodeConfig], workers: int) -> list[list[int]]:
+    """The grid's tasks: the runs of each predictor
+    (:func:`~delaycomp.session.episodes.predictor_key`) cut into tasks of about equal length,
+    each at most :data:`CHUNKS_PER_WORKER` per worker's share of the grid but at least
+    ``2 * LOCKSTEP_SLOTS`` runs where the grid gives each worker two such tasks (a lock-step
+    pool of a learned predictor steps every slot's network until its last run ends, so few
+    long pools waste less than many short ones); the longest tasks first."""
+    groups: dict[str, list[int]] = {}
+    for i, c in enumerate(configs):
+        groups.setdefault(predictor_key(c), []).append(i)
+    n = len(configs)
+    size = max(math.ceil(n / (CHUNKS_PER_WORKER * workers)),
+               min(2 * LOCKSTEP_SLOTS, math.ceil(n / (2 * workers))))
+    tasks = []
+    for members in groups.values():
+        k = math.ceil(len(members) / size)
+        bounds = [round(j * len(members) / k) for j in range(k + 1)]
+        tasks += [members[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False)]
+    return sorted(tasks, key=len, reverse=True)
 
 
 def _prepare(configs: Sequence[EpisodeConfig]) -> None:
@@ -322,7 +335,7 @@ def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
     with _executor(jobs, scheduler) as (executor, workers):
         futures: dict[Future, list[int]] = {}
         try:
-            chunks = _chunks(configs, min(len(configs), CHUNKS_PER_WORKER * workers))
+            chunks = _chunks(configs, workers)
             futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
                        chunk for chunk in chunks}
             for f in as_completed(futures):

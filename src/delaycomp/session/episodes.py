@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -127,11 +128,13 @@ def _result(config: EpisodeConfig, run: OperatorRun, outcome: str,
 
 def run_episodes(configs: Sequence[EpisodeConfig], *, slots: int = 16,
                  table: TerrainTable | None = None) -> list[EpisodeResult]:
-    """Run ``configs`` in lock-step pools of ``slots`` episodes with batched predictors.
+    """Run ``configs`` in lock-step pools of at most ``slots`` episodes with batched predictors.
 
     Runs with the same predictor (and options) share a pool: a
     :class:`~delaycomp.sim.vector.VectorLoop` whose slots take the next run when theirs ends,
-    so each variable's learned network runs once per tick for all slots. Each result equals
+    so each variable's learned network runs once per tick for all slots; a pool has as few
+    slots as take its runs in as many rounds as ``slots`` would (25 runs: 13 slots, not 16 of
+    which 7 would idle through the second round). Each result equals
     :func:`run_episode` of its config; the results come in the order of ``configs``
     (:func:`iter_episodes` gives each one as it ends).
     """
@@ -165,7 +168,7 @@ def predictor_key(config: EpisodeConfig) -> str:
 
 def _run_pool(configs: list[EpisodeConfig], slots: int,
               table: TerrainTable | None) -> Iterator[tuple[int, EpisodeResult]]:
-    n = max(1, min(slots, len(configs)))
+    n = math.ceil(len(configs) / math.ceil(len(configs) / max(1, slots)))  # even waves
     pending = deque(range(len(configs)))
     owner = [pending.popleft() for _ in range(n)]  # which config each slot runs
     runs = [_operator_run(configs[j], None, table, None) for j in owner]

@@ -15,7 +15,9 @@ Stages (each a folder under ``OUT/cache`` keyed by a hash of its inputs, :mod:`d
    profile of every model, and a ``pilstm_table1`` model trained with the profile's own rows
    gives the Delta_n of those rows beside the tuned ones.
 4. ``train-<model>``: one network per coupling variable for each model of the profile
-   (PiLSTM, its lambda = 0 ablation, GRU, LSTM+GRU), trained in parallel processes.
+   (PiLSTM, its lambda = 0 ablation, GRU, LSTM+GRU); the networks of every training stage not
+   cached train together in one pool of ``jobs`` processes, one torch thread each (the same
+   weights as one after the other: each network's training is seeded and single-threaded).
 5. ``table2``: one-step RMSE of every model on train and the three test sets (Table II).
 6. ``open-loop``: Delta_n and RMSE per operator x variable x predictor at 1.25 s (Table III:
    ``conv-paper``, eq 11 with the paper's gains, is the paper's Conv column; ``conv``, the gains
@@ -24,6 +26,9 @@ Stages (each a folder under ``OUT/cache`` keyed by a hash of its inputs, :mod:`d
    several seeds, and the profile's ``closed_loop_cases`` (default: ``conv``, ``conv-paper``,
    the trained models of ``closed_loop_models``, the oracle; Table IV, Figs 8-14).
 8. ``track-maps``: the first operator's ideal run on every track, drawn over the phi field.
+
+Each stage's wall and CPU time (this process's and its ended workers', s) are kept in its
+``stage.json`` and shown in the report's "Run" table with the run's totals.
 
 Each stage returns a typed artefact (:mod:`delaycomp.evaluate.artefacts`) that saves itself into
 its cache folder; :mod:`delaycomp.evaluate.report` writes ``report.md`` and ``report.html`` from

@@ -18,9 +18,9 @@ run's files as it ends. Each result equals the run alone
 
 Workers start with one compute thread each (set in the environment they start with, see
 :func:`process_pool`); the terrain tables are built (or loaded from their disk cache) and every
-delay trace is read before any worker starts, and before a local pool starts one short episode
-of each kind of run in the grid compiles its numba kernels here (:func:`warm_kernels`), so the
-workers only load them from the on-disk cache instead of each compiling them at once.
+delay trace is read before any worker starts. The numba kernels are not compiled here first: on
+an empty cache the workers compile them side by side in the time one would, and a warm-up here
+made the first grid slower (docs/startup.md, "The reproduction's stages").
 
 Ctrl-C stops everything at once: pending episodes are cancelled, running workers are terminated,
 their temporary files removed, and :class:`GridInterrupted` says how many runs were finished
@@ -30,7 +30,6 @@ their temporary files removed, and :class:`GridInterrupted` says how many runs w
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import multiprocessing
 import os
@@ -48,7 +47,6 @@ from delaycomp.session.episodes import (
     EpisodeResult,
     iter_episodes,
     predictor_key,
-    run_episode,
     write_episode,
 )
 from delaycomp.session.names import run_name
@@ -57,8 +55,8 @@ from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim.rover import load_rover_params, terrain_table_for
 from delaycomp.workers import owner, owner_alive, watch_parent
 
-__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "warm_kernels",
-           "GridInterrupted", "CHUNKS_PER_WORKER", "LOCKSTEP_SLOTS", "WARM_UP_TIME_S"]
+__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "GridInterrupted",
+           "CHUNKS_PER_WORKER", "LOCKSTEP_SLOTS"]
 
 #: Thread-count variables read by numpy's BLAS, numba and torch when they are imported.
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
@@ -198,30 +196,6 @@ def _prepare(configs: Sequence[EpisodeConfig]) -> None:
         load_rtt_trace(path)
 
 
-#: Simulated time of a warm-up episode, s: past the operator's first latency reading (20 views
-#: and a moving hand) and the learned predictors' first full window (50 rows at 10 Hz).
-WARM_UP_TIME_S = 20.0
-
-_warmed: set[str] = set()  # kinds of run whose kernels this process has compiled or loaded
-
-
-def warm_kernels(configs: Sequence[EpisodeConfig]) -> int:
-    """Run one :data:`WARM_UP_TIME_S` episode of each kind of run in ``configs`` (case,
-    predictor and its options, display, plant files) not yet warmed in this process, so that
-    numba's on-disk cache holds every kernel they compile before workers start; returns how
-    many it ran. The episodes are thrown away (each run's streams come from its own config)."""
-    ran = 0
-    for c in configs:
-        kind = json.dumps([c.case, predictor_key(c), c.display, c.rover_config,
-                           c.haptic_config, c.control_config], default=str)
-        if kind in _warmed:
-            continue
-        run_episode(c.model_copy(update={"max_time_s": min(c.max_time_s, WARM_UP_TIME_S)}))
-        _warmed.add(kind)
-        ran += 1
-    return ran
-
-
 @contextlib.contextmanager
 def _executor(jobs: int, scheduler: str | None) -> Iterator[tuple[Executor, int]]:
     """Local processes, or a client of the Dask scheduler at ``scheduler``; with the number of
@@ -307,8 +281,6 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
     """
     _prepare(configs)
     jobs = jobs or default_jobs()
-    if scheduler is None and jobs > 1 and len(configs) > 1:
-        warm_kernels(configs)
     start_ns = time.time_ns()
     out = None if out_dir is None else str(out_dir)
     results: list = [None] * len(configs)

@@ -1,19 +1,26 @@
 """Many episodes in parallel, on local processes or a Dask cluster, with a progress bar.
 
-Two executors run the same task (:func:`_run_one`: one episode, its files written by the worker):
+A grid's runs are grouped by predictor and cut into tasks (:func:`_chunks`); a task
+(:func:`_run_chunk`) steps its runs in lock-step (:func:`~delaycomp.session.episodes.
+iter_episodes`: pools of at most :data:`LOCKSTEP_SLOTS` episodes sharing one batched predictor
+per coupling variable, so a learned network runs once per tick for all of them) and writes each
+run's files as it ends. Each result equals the run alone
+(:func:`~delaycomp.session.episodes.run_episode`) bit for bit. Two executors run the tasks:
 
 - local processes (default): a pool of ``jobs`` fresh interpreters (:func:`process_pool`);
+  with one job the runs go through the same lock-step pools here, in this process;
 - a Dask distributed cluster (``scheduler="tcp://HOST:8786"``): the workers must have this
   package installed and see ``out_dir`` at the same path (a shared file system; with a
   ``LocalCluster`` that holds trivially). The scheduler reruns the episodes of a worker that
-  dies (Dask's ``allowed-failures``, 3 by default). Episodes go to the cluster in chunks, about
-  :data:`CHUNKS_PER_WORKER` per worker (:func:`_run_chunk`; chunk ``k`` holds runs ``k, k + n,
-  k + 2n, ...``): a Dask task costs milliseconds of scheduler, worker and client time, which on
-  short episodes (a 20 s episode takes about 60 ms) was a fifth of the work.
+  dies (Dask's ``allowed-failures``, 3 by default); a Dask task costs milliseconds of
+  scheduler, worker and client time, which on short episodes one per task was a fifth of the
+  work.
 
 Workers start with one compute thread each (set in the environment they start with, see
 :func:`process_pool`); the terrain tables are built (or loaded from their disk cache) and every
-delay trace is read before any worker starts.
+delay trace is read before any worker starts. The numba kernels are not compiled here first: on
+an empty cache the workers compile them side by side in the time one would, and a warm-up here
+made the first grid slower (docs/startup.md, "The reproduction's stages").
 
 Ctrl-C stops everything at once: pending episodes are cancelled, running workers are terminated,
 their temporary files removed, and :class:`GridInterrupted` says how many runs were finished
@@ -23,6 +30,7 @@ their temporary files removed, and :class:`GridInterrupted` says how many runs w
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing
 import os
 import time
@@ -35,24 +43,33 @@ from tqdm import tqdm
 
 from delaycomp.config import ConfigError
 from delaycomp.files import FolderLock
-from delaycomp.session.episodes import EpisodeResult, run_episode, write_episode
+from delaycomp.session.episodes import (
+    EpisodeResult,
+    iter_episodes,
+    predictor_key,
+    write_episode,
+)
 from delaycomp.session.names import run_name
 from delaycomp.sim.channel import load_rtt_trace
 from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim.rover import load_rover_params, terrain_table_for
 from delaycomp.workers import owner, owner_alive, watch_parent
 
-__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes",
-           "GridInterrupted"]
+__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "GridInterrupted",
+           "CHUNKS_PER_WORKER", "LOCKSTEP_SLOTS"]
 
 #: Thread-count variables read by numpy's BLAS, numba and torch when they are imported.
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 
 
-#: Dask tasks per worker: few enough that the per-task cost vanishes, enough that workers
-#: finishing at different times leave little idle tail.
+#: Tasks per worker: few enough that a task's cost (a Dask task's milliseconds) vanishes and its
+#: runs fill lock-step pools, enough that workers finishing at different times leave little
+#: idle tail and the progress bar moves.
 CHUNKS_PER_WORKER = 8
+#: Episodes stepped together in one lock-step pool of a task
+#: (:func:`~delaycomp.session.episodes.iter_episodes`).
+LOCKSTEP_SLOTS = 16
 
 
 class GridInterrupted(KeyboardInterrupt):
@@ -115,13 +132,14 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _run_one(config: EpisodeConfig, out_dir: str | None, plots: bool, keep_log: bool,
-             grid_owner: tuple[str, int] | None = None,
-             ) -> tuple[dict[str, Any], EpisodeResult | None]:
-    result = run_episode(config)
+def _finish(result: EpisodeResult, out_dir: str | None, plots: bool, keep_log: bool,
+            grid_owner: tuple[str, int] | None = None,
+            ) -> tuple[dict[str, Any], EpisodeResult | None]:
+    """Write a finished run's files (with ``out_dir``); its summary, and the full result when
+    ``keep_log``."""
     if out_dir is not None:
         _check_owner(grid_owner)
-        stem = run_name(config)
+        stem = run_name(result.config)
         write_episode(result, out_dir, stem)
         if plots:
             from delaycomp.evaluate.episode_plots import plot_episode
@@ -138,12 +156,34 @@ def _check_owner(grid_owner: tuple[str, int] | None) -> None:
 
 
 def _run_chunk(configs: Sequence[EpisodeConfig], *task_args) -> list:
-    """:func:`_run_one` for each of ``configs`` in turn (one Dask task)."""
-    out = []
-    for c in configs:
-        _check_owner(task_args[-1])
-        out.append(_run_one(c, *task_args))
+    """``configs`` in lock-step (:func:`~delaycomp.session.episodes.iter_episodes`, pools of
+    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends (one task)."""
+    _check_owner(task_args[-1])
+    out: list = [None] * len(configs)
+    for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
+        out[i] = _finish(result, *task_args)
     return out
+
+
+def _chunks(configs: Sequence[EpisodeConfig], workers: int) -> list[list[int]]:
+    """The grid's tasks: the runs of each predictor
+    (:func:`~delaycomp.session.episodes.predictor_key`) cut into tasks of about equal length,
+    each at most :data:`CHUNKS_PER_WORKER` per worker's share of the grid but at least
+    ``2 * LOCKSTEP_SLOTS`` runs where the grid gives each worker two such tasks (a lock-step
+    pool of a learned predictor steps every slot's network until its last run ends, so few
+    long pools waste less than many short ones); the longest tasks first."""
+    groups: dict[str, list[int]] = {}
+    for i, c in enumerate(configs):
+        groups.setdefault(predictor_key(c), []).append(i)
+    n = len(configs)
+    size = max(math.ceil(n / (CHUNKS_PER_WORKER * workers)),
+               min(2 * LOCKSTEP_SLOTS, math.ceil(n / (2 * workers))))
+    tasks = []
+    for members in groups.values():
+        k = math.ceil(len(members) / size)
+        bounds = [round(j * len(members) / k) for j in range(k + 1)]
+        tasks += [members[lo:hi] for lo, hi in zip(bounds, bounds[1:], strict=False)]
+    return sorted(tasks, key=len, reverse=True)
 
 
 def _prepare(configs: Sequence[EpisodeConfig]) -> None:
@@ -183,7 +223,7 @@ def _executor(jobs: int, scheduler: str | None) -> Iterator[tuple[Executor, int]
         client.close()
 
 
-def _stop(executor: Executor, futures: dict[Future, range]) -> None:
+def _stop(executor: Executor, futures: dict[Future, Any]) -> None:
     """Cancel what has not started and end the workers now (Ctrl-C)."""
     for f in futures:
         f.cancel()
@@ -240,17 +280,17 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
         If the scheduler cannot be reached.
     """
     _prepare(configs)
+    jobs = jobs or default_jobs()
     start_ns = time.time_ns()
     out = None if out_dir is None else str(out_dir)
-    jobs = jobs or default_jobs()
     results: list = [None] * len(configs)
     bar = tqdm(total=len(configs), desc=desc, unit="run", disable=len(configs) < 2)
     lock = contextlib.nullcontext() if out is None else FolderLock(out, "output folder")
     with lock:
         try:
             if scheduler is None and (jobs == 1 or len(configs) == 1):
-                for i, c in enumerate(configs):
-                    results[i] = _run_one(c, out, plots, keep_logs)
+                for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
+                    results[i] = _finish(result, out, plots, keep_logs)
                     bar.update()
             else:
                 _run_parallel(configs, results, bar, min(jobs, len(configs)), scheduler,
@@ -265,14 +305,9 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
 def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
                   task_args: tuple) -> None:
     with _executor(jobs, scheduler) as (executor, workers):
-        # One episode per task locally; on a cluster about CHUNKS_PER_WORKER tasks per worker,
-        # each taking every n-th run, so that tasks mix the grid's long and short episodes
-        # (runs of one case lie side by side) and take about the same time.
-        n_tasks = len(configs) if scheduler is None else min(len(configs),
-                                                              CHUNKS_PER_WORKER * workers)
-        futures: dict[Future, range] = {}
+        futures: dict[Future, list[int]] = {}
         try:
-            chunks = [range(k, len(configs), n_tasks) for k in range(n_tasks)]
+            chunks = _chunks(configs, workers)
             futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
                        chunk for chunk in chunks}
             for f in as_completed(futures):

@@ -49,7 +49,7 @@ from delaycomp.errors import InputError
 from delaycomp.provenance import record_plugin
 
 __all__ = ["PLUGINS_ENV", "PluginError", "PluginInfo", "Kind", "KINDS", "load_module",
-           "module_names"]
+           "loaded_modules", "module_names"]
 
 #: Environment variable with the ``--plugin`` module paths (comma-separated) a process and its
 #: workers import.
@@ -248,6 +248,13 @@ class _EntryPointFactory:
 
 def _env_modules() -> list[str]:
     return [m for m in os.environ.get(PLUGINS_ENV, "").split(",") if m]
+
+
+def loaded_modules() -> list[str]:
+    """The ``--plugin`` module paths this process has loaded (or inherited in
+    :data:`PLUGINS_ENV`), in order: what a worker that does not share the environment, such
+    as a Dask worker, must :func:`load_module` before it runs this process's tasks."""
+    return _env_modules()
 
 
 def module_names(path: str) -> list[str]:

@@ -16,6 +16,7 @@ from delaycomp.config import ConfigError
 from delaycomp.evaluate import grid
 from delaycomp.evaluate.grid import run_grid
 from delaycomp.session.names import run_name
+from delaycomp.sim.channel import parse_delay
 from delaycomp.sim.episode import EpisodeConfig
 
 
@@ -52,6 +53,29 @@ def test_a_local_dask_cluster_gives_the_same_summaries(tmp_path, monkeypatch):
     assert _rows(dask) == _rows(local)
     assert len(list(tmp_path.glob("*.parquet"))) == len(configs)
     assert dask[0][1].log["t_s"][-1] > 0  # full results come back when asked for
+
+
+def test_dask_workers_load_the_grids_plugin_modules(tmp_path, monkeypatch):
+    """A ``--plugin`` module of the grid's process reaches Dask workers, which do not share
+    its environment: they load it before their task, so its predictor runs by name there."""
+    distributed = pytest.importorskip("distributed")
+    from delaycomp import plugins
+    from tests.predict.test_plugins import HOLD, fresh_registries
+
+    fresh_registries(monkeypatch)
+    (tmp_path / "grid_hold_mod.py").write_text(
+        "from delaycomp import register_predictor\n"
+        + HOLD.replace("class Hold", "@register_predictor('grid-hold')\nclass Hold"))
+    monkeypatch.syspath_prepend(str(tmp_path))  # importable there: workers copy sys.path
+    monkeypatch.delenv(plugins.PLUGINS_ENV, raising=False)
+    configs = [EpisodeConfig.make(track="A", operator="1", case="predicted",
+                                  delay=parse_delay("1.25"), predictor="grid-hold", seed=s,
+                                  max_time_s=15.0) for s in range(2)]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        plugins.load_module("grid_hold_mod")  # after the workers started: not in their env
+        dask = run_grid(configs, scheduler=cluster.scheduler_address)
+    assert _rows(dask) == _rows(run_grid(configs, jobs=1))
 
 
 def test_a_dead_dask_worker_has_its_episodes_rerun(tmp_path, monkeypatch):
@@ -181,9 +205,9 @@ def test_a_dask_task_whose_grid_has_ended_stops_and_writes_nothing(tmp_path):
     ended.wait()
     configs = _configs(n_seeds=1, max_time_s=2.0)
     with pytest.raises(RuntimeError, match=f"the grid's process {ended.pid} on .* has ended"):
-        grid._run_chunk(configs, str(tmp_path), False, False, (owner()[0], ended.pid))
+        grid._run_chunk(configs, [], str(tmp_path), False, False, (owner()[0], ended.pid))
     assert list(tmp_path.iterdir()) == []
-    done = grid._run_chunk(configs[:1], str(tmp_path), False, False, owner())  # alive: runs
+    done = grid._run_chunk(configs[:1], [], str(tmp_path), False, False, owner())  # alive: runs
     assert len(done) == 1 and len(list(tmp_path.glob("*.json"))) == 1
 
 

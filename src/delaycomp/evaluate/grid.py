@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 from delaycomp.config import ConfigError
 from delaycomp.files import FolderLock
+from delaycomp.plugins import load_module, loaded_modules
 from delaycomp.session.episodes import (
     EpisodeResult,
     iter_episodes,
@@ -155,10 +156,16 @@ def _check_owner(grid_owner: tuple[str, int] | None) -> None:
                            "this task stops, writing nothing")
 
 
-def _run_chunk(configs: Sequence[EpisodeConfig], *task_args) -> list:
+def _run_chunk(configs: Sequence[EpisodeConfig], plugin_modules: Sequence[str],
+               *task_args) -> list:
     """``configs`` in lock-step (:func:`~delaycomp.session.episodes.iter_episodes`, pools of
-    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends (one task)."""
+    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends (one task).
+
+    ``plugin_modules`` (the grid process's ``--plugin`` modules) are loaded first: a local
+    worker has them from its environment already, a Dask worker does not."""
     _check_owner(task_args[-1])
+    for path in plugin_modules:
+        load_module(path)
     out: list = [None] * len(configs)
     for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
         out[i] = _finish(result, *task_args)
@@ -308,8 +315,9 @@ def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
         futures: dict[Future, list[int]] = {}
         try:
             chunks = _chunks(configs, workers)
-            futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], *task_args):
-                       chunk for chunk in chunks}
+            modules = loaded_modules()
+            futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], modules,
+                                       *task_args): chunk for chunk in chunks}
             for f in as_completed(futures):
                 for i, result in zip(futures[f], f.result(), strict=True):
                     results[i] = result

@@ -180,9 +180,8 @@ def test_a_budget_of_zero_trials_is_refused(first_run):
         reproduce(str(tmp / "micro.toml"), out, tune=True, tune_trials=0)
 
 
-def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
-    """Tuned rows are the PiLSTM's: a depth-1 row (what tuning found for three variables of
-    the paper profile) gives the LSTM+GRU model its minimum of two layers, and says so."""
+def _tiny_dataset(folder, duration_s):
+    """A training set of one synthetic log (operator 1, track A, from 3 s) at 1.25 s."""
     from delaycomp.data.datasets import (
         DatasetSpec,
         SourceSpec,
@@ -190,6 +189,15 @@ def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
         synthetic_logs,
         write_dataset,
     )
+
+    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=3.0,
+                                         duration_s=duration_s),), tests=())
+    write_dataset(folder, build_dataset(spec, synthetic_logs(spec), "1.25"))
+
+
+def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
+    """Tuned rows are the PiLSTM's: a depth-1 row (what tuning found for three variables of
+    the paper profile) gives the LSTM+GRU model its minimum of two layers, and says so."""
     from delaycomp.evaluate.reproduce import _train_one
     from delaycomp.predict.training import (
         PilstmConfig,
@@ -199,9 +207,7 @@ def test_a_depth_one_row_trains_the_hybrid_with_its_two_layers(tmp_path):
         load_checkpoint,
     )
 
-    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=3.0,
-                                         duration_s=8.0),), tests=())
-    write_dataset(tmp_path / "data", build_dataset(spec, synthetic_logs(spec), "1.25"))
+    _tiny_dataset(tmp_path / "data", duration_s=8.0)
     row = VariableHyperparameters(learning_rate=0.01, dense_units=4, depth=1, units=4,
                                   clip_threshold=1.0)
     profile = TrainingProfile(epochs=1, batch_size=16, patience=1, lam=0.0, threads=1,
@@ -378,19 +384,10 @@ def test_networks_trained_in_one_pool_equal_those_trained_one_by_one(tmp_path):
     wall and CPU time, and a second run finds every stage cached."""
     from safetensors.torch import load_file
 
-    from delaycomp.data.datasets import (
-        DatasetSpec,
-        SourceSpec,
-        build_dataset,
-        synthetic_logs,
-        write_dataset,
-    )
     from delaycomp.evaluate.reproduce import train_stage
     from delaycomp.signals import COUPLING_VARIABLES
 
-    spec = DatasetSpec(train=(SourceSpec(operator="1", track="A", start_s=3.0,
-                                         duration_s=12.0),), tests=())
-    write_dataset(tmp_path / "data", build_dataset(spec, synthetic_logs(spec), "1.25"))
+    _tiny_dataset(tmp_path / "data", duration_s=12.0)
     alone = _two_model_pipeline(tmp_path / "a", tmp_path / "data", jobs=1)
     pooled = _two_model_pipeline(tmp_path / "b", tmp_path / "data", jobs=2)
     got = {jobs: pipe.train() for jobs, pipe in ((1, alone), (2, pooled))}

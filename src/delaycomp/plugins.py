@@ -182,7 +182,7 @@ class Kind:
                                   f"built-in {self.noun} or another plugin; rename the entry "
                                   "point") from None
             self.info[ep.name] = info
-        for path in _env_modules():
+        for path in loaded_modules():
             load_module(path)
 
     def names(self) -> list[str]:
@@ -246,15 +246,11 @@ class _EntryPointFactory:
         return made
 
 
-def _env_modules() -> list[str]:
-    return [m for m in os.environ.get(PLUGINS_ENV, "").split(",") if m]
-
-
 def loaded_modules() -> list[str]:
     """The ``--plugin`` module paths this process has loaded (or inherited in
     :data:`PLUGINS_ENV`), in order: what a worker that does not share the environment, such
     as a Dask worker, must :func:`load_module` before it runs this process's tasks."""
-    return _env_modules()
+    return [m for m in os.environ.get(PLUGINS_ENV, "").split(",") if m]
 
 
 def module_names(path: str) -> list[str]:
@@ -297,8 +293,8 @@ def load_module(path: str) -> list[str]:
         if kind.check is not None:
             kind.check(name)
         kind.info[name].record()
-    if path not in _env_modules():
-        os.environ[PLUGINS_ENV] = ",".join([*_env_modules(), path])
+    if path not in loaded_modules():
+        os.environ[PLUGINS_ENV] = ",".join([*loaded_modules(), path])
     return module_names(path)
 
 

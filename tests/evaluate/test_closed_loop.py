@@ -1,5 +1,7 @@
-"""The closed-loop study's tables, from hand-made summaries (no episode runs)."""
+"""The closed-loop study's tables, from hand-made summaries (no episode runs); one small study
+run end to end for the files it writes."""
 
+import json
 import math
 
 import pytest
@@ -11,6 +13,7 @@ from delaycomp.evaluate.closed_loop import (
     Case,
     beyond_noise,
     closed_loop_configs,
+    closed_loop_report,
     closed_loop_table,
     delay_cost,
     delay_costs,
@@ -296,3 +299,26 @@ def test_a_mean_share_averages_the_operators_beyond_noise_only():
         recovery_table(closed_loop_table(runs, summaries)), intervals)}
     assert masked["2"]["Omega_x_mv"] == WITHIN_NOISE
     assert masked["mean"]["Omega_x_mv"] == pytest.approx(0.5)  # not (0.5 - 4) / 2
+
+
+def test_the_workers_write_every_run_and_operator_ones_panels(tmp_path):
+    """Each run's log and summary under ``runs/`` by its study name, the panels of the first
+    operator's first seed only, each listed as a figure; the summaries written are the ones
+    the tables were made from."""
+    cases = [Case("ideal"), Case("delayed")]
+    report = closed_loop_report(["1", "2"], "C", cases, parse_delay("1.25"), [0, 1], jobs=2,
+                                out_dir=tmp_path)
+    runs = closed_loop_configs(["1", "2"], "C", cases, parse_delay("1.25"), [0, 1])
+    stems = [run_name(c, label=case.label) for case, c in runs]
+    assert sorted(p.name for p in (tmp_path / "runs").glob("*.parquet")) == sorted(
+        f"{s}.parquet" for s in stems)
+    panels = sorted(p.name for p in tmp_path.glob("panels_*.png"))
+    assert panels == ["panels_C_op1_delayed_s0.png", "panels_C_op1_ideal_s0.png"]
+    listed = sorted(f.path.name for f in report.figures if f.about["kind"] == "panels")
+    assert listed == panels
+    ideal_1 = [json.loads((tmp_path / "runs" / f"{s}.json").read_text())["summary"]
+               for (case, c), s in zip(runs, stems, strict=True)
+               if c.operator == "1" and case.label == "ideal"]
+    row = next(r for r in report.rows if (r["operator"], r["case"]) == ("1", "ideal"))
+    assert row["Omega_x_mv"] == pytest.approx(sum(s["Omega_x_mv"] for s in ideal_1) / 2,
+                                              rel=1e-12)

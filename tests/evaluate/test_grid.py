@@ -192,7 +192,7 @@ def test_an_interrupted_grid_counts_the_runs_its_tasks_wrote(tmp_path):
     (tmp_path / f"{stems[1]}.json").write_text("{}")  # written by a task, not reported yet
     (tmp_path / f".{stems[2]}.json.1.tmp").write_text("half")  # a terminated worker's
     results = [None, None, None, ("summary", None)]  # only run 3 came back
-    message = grid._interrupted(configs, results, str(tmp_path), start_ns)
+    message = grid._interrupted(stems, results, str(tmp_path), start_ns)
     assert message.startswith(f"2 of 4 runs had finished and were kept in {tmp_path}")
     assert not list(tmp_path.glob(".*.tmp"))
 
@@ -205,9 +205,11 @@ def test_a_dask_task_whose_grid_has_ended_stops_and_writes_nothing(tmp_path):
     ended.wait()
     configs = _configs(n_seeds=1, max_time_s=2.0)
     with pytest.raises(RuntimeError, match=f"the grid's process {ended.pid} on .* has ended"):
-        grid._run_chunk(configs, [], str(tmp_path), False, False, (owner()[0], ended.pid))
+        grid._run_chunk(configs, [], [run_name(c) for c in configs], [None] * len(configs),
+                        str(tmp_path), False, (owner()[0], ended.pid))
     assert list(tmp_path.iterdir()) == []
-    done = grid._run_chunk(configs[:1], [], str(tmp_path), False, False, owner())  # alive: runs
+    done = grid._run_chunk(configs[:1], [], [run_name(configs[0])], [None], str(tmp_path),
+                           False, owner())  # alive: runs
     assert len(done) == 1 and len(list(tmp_path.glob("*.json"))) == 1
 
 

@@ -37,7 +37,6 @@ from delaycomp.evaluate.grid import run_grid
 from delaycomp.evaluate.intervals import bootstrap_indices, t_interval
 from delaycomp.evaluate.tables import markdown_table, write_csv
 from delaycomp.files import save_figure, write_text
-from delaycomp.session.episodes import write_episode
 from delaycomp.session.names import run_name
 from delaycomp.sim.channel import DelaySpec
 from delaycomp.sim.episode import CASES, EpisodeConfig
@@ -491,9 +490,18 @@ def closed_loop_report(operators: Sequence[str], track: str, cases: Sequence[Cas
     ``jobs`` local processes, or the Dask cluster at ``scheduler`` (:func:`run_grid`);
     ``plant``: the rover, haptic and control files (:func:`closed_loop_configs`)."""
     runs = closed_loop_configs(operators, track, cases, delay, seeds, plant=plant)
-    configs = [c for _, c in runs]
-    results = run_grid(configs, jobs=jobs, keep_logs=out_dir is not None, desc="closed loop",
-                       scheduler=scheduler)
+    out = None if out_dir is None else Path(out_dir)
+    replicas = _run_replicas(runs)
+    stems = [run_name(c, label=case.label, replica=r)
+             for (case, c), r in zip(runs, replicas, strict=True)]
+    first = [c.operator == operators[0] and c.seed == seeds[0] and r == 0
+             for (_, c), r in zip(runs, replicas, strict=True)]
+    panels = {} if out is None else {i: out / f"panels_{stems[i]}.png"
+                                     for i in range(len(runs)) if first[i]}
+    # the workers write each run's log and draw operator 1's panels as the run ends
+    results = run_grid([c for _, c in runs], jobs=jobs,
+                       out_dir=None if out is None else out / "runs", names=stems,
+                       plots=panels, desc="closed loop", scheduler=scheduler)
     summaries = [s for s, _ in results]
     rows = closed_loop_table(runs, summaries)
     recovery = recovery_table(rows)
@@ -502,10 +510,8 @@ def closed_loop_report(operators: Sequence[str], track: str, cases: Sequence[Cas
     md = _markdown(f"## Closed loop, track {track}, delay {delay.label}, seeds {list(seeds)}",
                    rows, recovery, intervals, costs)
     report = ClosedLoopReport(rows, recovery, md, intervals, costs)
-    if out_dir is None:
+    if out is None:
         return report
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     report.files += [write_csv(rows, out / "table.csv"), write_csv(recovery, out / "recovery.csv"),
                      write_csv(intervals, out / "recovery_intervals.csv"),
                      write_csv(costs, out / "delay_cost.csv")]
@@ -513,16 +519,10 @@ def closed_loop_report(operators: Sequence[str], track: str, cases: Sequence[Cas
     completion = plot_completion_times(rows, out / "completion_times.png")
     report.files += [out / "table.md", completion]
     report.figures.append(FigureFile(completion, {"kind": "completion-times"}))
-    from delaycomp.evaluate.episode_plots import plot_episode
-
-    replicas = _run_replicas(runs)
-    for (case, c), r, (s, result) in zip(runs, replicas, results, strict=True):
-        stem = run_name(c, label=case.label, replica=r)
-        write_episode(result, out / "runs", stem)
-        if c.operator == operators[0] and c.seed == seeds[0] and r == 0:
-            png = plot_episode(result.track, result.log, s, out / f"panels_{stem}.png")
-            report.files.append(png)
-            report.figures.append(FigureFile(png, {"kind": "panels", "operator": c.operator,
+    for i, png in panels.items():
+        case, c = runs[i]
+        report.files.append(png)
+        report.figures.append(FigureFile(png, {"kind": "panels", "operator": c.operator,
                                                "case": case.label, "seed": c.seed}))
     return report
 

@@ -34,7 +34,7 @@ import math
 import multiprocessing
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -133,19 +133,18 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _finish(result: EpisodeResult, out_dir: str | None, plots: bool, keep_log: bool,
-            grid_owner: tuple[str, int] | None = None,
+def _finish(result: EpisodeResult, stem: str, png: str | None, out_dir: str | None,
+            keep_log: bool, grid_owner: tuple[str, int] | None = None,
             ) -> tuple[dict[str, Any], EpisodeResult | None]:
-    """Write a finished run's files (with ``out_dir``); its summary, and the full result when
-    ``keep_log``."""
+    """Write a finished run's files as ``stem`` (with ``out_dir``) and its panels to ``png``
+    (if given); its summary, and the full result when ``keep_log``."""
     if out_dir is not None:
         _check_owner(grid_owner)
-        stem = run_name(result.config)
         write_episode(result, out_dir, stem)
-        if plots:
+        if png is not None:
             from delaycomp.evaluate.episode_plots import plot_episode
 
-            plot_episode(result.track, result.log, result.summary, Path(out_dir) / f"{stem}.png")
+            plot_episode(result.track, result.log, result.summary, png)
     return result.summary, (result if keep_log else None)
 
 
@@ -157,9 +156,10 @@ def _check_owner(grid_owner: tuple[str, int] | None) -> None:
 
 
 def _run_chunk(configs: Sequence[EpisodeConfig], plugin_modules: Sequence[str],
-               *task_args) -> list:
+               stems: Sequence[str], pngs: Sequence[str | None], *task_args) -> list:
     """``configs`` in lock-step (:func:`~delaycomp.session.episodes.iter_episodes`, pools of
-    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends (one task).
+    :data:`LOCKSTEP_SLOTS`), each run finished by :func:`_finish` as it ends, with its file
+    stem and panels file (one task).
 
     ``plugin_modules`` (the grid process's ``--plugin`` modules) are loaded first: a local
     worker has them from its environment already, a Dask worker does not."""
@@ -168,7 +168,7 @@ def _run_chunk(configs: Sequence[EpisodeConfig], plugin_modules: Sequence[str],
         load_module(path)
     out: list = [None] * len(configs)
     for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
-        out[i] = _finish(result, *task_args)
+        out[i] = _finish(result, stems[i], pngs[i], *task_args)
     return out
 
 
@@ -240,26 +240,25 @@ def _stop(executor: Executor, futures: dict[Future, Any]) -> None:
     executor.shutdown(wait=False, cancel_futures=True)
 
 
-def _interrupted(configs: Sequence[EpisodeConfig], results: list, out: str | None,
-                 since_ns: int) -> str:
+def _interrupted(stems: Sequence[str], results: list, out: str | None, since_ns: int) -> str:
     if out is None:
         done = sum(r is not None for r in results)
-        return f"{done} of {len(configs)} runs had finished; nothing was written"
+        return f"{done} of {len(stems)} runs had finished; nothing was written"
     done = 0
-    for c, r in zip(configs, results, strict=True):
-        stem = run_name(c)
+    for stem, r in zip(stems, results, strict=True):
         summary = Path(out) / f"{stem}.json"  # written last, renamed into place
         if r is not None or (summary.exists() and summary.stat().st_mtime_ns >= since_ns):
             done += 1  # back, or written by a task (a chunk) that had not reported yet
             continue
         for tmp in Path(out).glob(f".{stem}.*.tmp"):  # a terminated worker's half-written file
             tmp.unlink(missing_ok=True)
-    return (f"{done} of {len(configs)} runs had finished and were kept in {out} (their .parquet "
-            f"and .json); the other {len(configs) - done} were stopped, no summary.csv written")
+    return (f"{done} of {len(stems)} runs had finished and were kept in {out} (their .parquet "
+            f"and .json); the other {len(stems) - done} were stopped, no summary.csv written")
 
 
 def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
-             out_dir: str | Path | None = None, plots: bool = False, keep_logs: bool = False,
+             out_dir: str | Path | None = None, plots: bool | Mapping[int, str | Path] = False,
+             names: Sequence[str] | None = None, keep_logs: bool = False,
              desc: str = "episodes", scheduler: str | None = None,
              ) -> list[tuple[dict[str, Any], EpisodeResult | None]]:
     """Run ``configs``; results come back in the order of ``configs``.
@@ -270,7 +269,15 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
     jobs : int, optional
         Local worker processes (default: one per core; 1 runs here, in this process).
     out_dir : str or Path, optional
-        Each run writes its Parquet log and JSON summary there (and a PNG if ``plots``).
+        Each run writes its Parquet log and JSON summary there, as ``names[i]`` (default:
+        :func:`~delaycomp.session.names.run_name` of its config).
+    plots : bool or mapping of int to path
+        With ``out_dir``, the worker that ran a run draws its panels
+        (:func:`~delaycomp.evaluate.episode_plots.plot_episode`): ``True`` for every run
+        (``<name>.png`` beside its log), a mapping for the runs of those indices (to the
+        given files).
+    names : sequence of str, optional
+        The runs' file stems in ``out_dir``.
     keep_logs : bool
         Return the full results (logs included) as well as the summaries.
     desc : str
@@ -290,6 +297,7 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
     jobs = jobs or default_jobs()
     start_ns = time.time_ns()
     out = None if out_dir is None else str(out_dir)
+    stems, pngs = _file_names(configs, names, plots, out)
     results: list = [None] * len(configs)
     bar = tqdm(total=len(configs), desc=desc, unit="run", disable=len(configs) < 2)
     lock = contextlib.nullcontext() if out is None else FolderLock(out, "output folder")
@@ -297,26 +305,42 @@ def run_grid(configs: Sequence[EpisodeConfig], *, jobs: int | None = None,
         try:
             if scheduler is None and (jobs == 1 or len(configs) == 1):
                 for i, result in iter_episodes(configs, slots=LOCKSTEP_SLOTS):
-                    results[i] = _finish(result, out, plots, keep_logs)
+                    results[i] = _finish(result, stems[i], pngs[i], out, keep_logs)
                     bar.update()
             else:
-                _run_parallel(configs, results, bar, min(jobs, len(configs)), scheduler,
-                              (out, plots, keep_logs, owner()))
+                _run_parallel(configs, stems, pngs, results, bar, min(jobs, len(configs)),
+                              scheduler, (out, keep_logs, owner()))
         except KeyboardInterrupt:
             bar.close()
-            raise GridInterrupted(_interrupted(configs, results, out, start_ns)) from None
+            raise GridInterrupted(_interrupted(stems, results, out, start_ns)) from None
     bar.close()
     return results
 
 
-def _run_parallel(configs, results: list, bar, jobs: int, scheduler: str | None,
-                  task_args: tuple) -> None:
+def _file_names(configs: Sequence[EpisodeConfig], names: Sequence[str] | None,
+                plots: bool | Mapping[int, str | Path], out: str | None
+                ) -> tuple[list[str], list[str | None]]:
+    """Each run's file stem and panels file (``None``: none), from :func:`run_grid`'s
+    ``names`` and ``plots``."""
+    stems = list(names) if names is not None else [run_name(c) for c in configs]
+    if len(stems) != len(configs):
+        raise ValueError(f"run_grid: {len(stems)} names for {len(configs)} runs")
+    if out is None or plots is False:
+        return stems, [None] * len(stems)
+    if plots is True:
+        return stems, [str(Path(out) / f"{stem}.png") for stem in stems]
+    return stems, [None if plots.get(i) is None else str(plots[i]) for i in range(len(stems))]
+
+
+def _run_parallel(configs, stems: list[str], pngs: list[str | None], results: list, bar,
+                  jobs: int, scheduler: str | None, task_args: tuple) -> None:
     with _executor(jobs, scheduler) as (executor, workers):
         futures: dict[Future, list[int]] = {}
         try:
             chunks = _chunks(configs, workers)
             modules = loaded_modules()
             futures = {executor.submit(_run_chunk, [configs[i] for i in chunk], modules,
+                                       [stems[i] for i in chunk], [pngs[i] for i in chunk],
                                        *task_args): chunk for chunk in chunks}
             for f in as_completed(futures):
                 for i, result in zip(futures[f], f.result(), strict=True):

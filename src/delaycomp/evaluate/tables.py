@@ -13,12 +13,14 @@ __all__ = ["write_csv", "markdown_table"]
 
 
 def write_csv(rows: Sequence[dict], path: str | Path) -> Path:
-    """Write ``rows`` to ``path`` (:func:`~delaycomp.files.atomic_write`)."""
+    """Write ``rows`` to ``path`` (:func:`~delaycomp.files.atomic_write`; no rows: an empty
+    file)."""
     def write(tmp: Path) -> None:
         with tmp.open("w", newline="", encoding="utf-8") as f:
-            writer = csv.DictWriter(f, list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+            if rows:
+                writer = csv.DictWriter(f, list(rows[0]))
+                writer.writeheader()
+                writer.writerows(rows)
 
     return atomic_write(path, write)
 
@@ -31,7 +33,10 @@ def _fmt(value, digits: int) -> str:
 
 def markdown_table(rows: Sequence[dict], columns: Sequence[str] | None = None,
                    headers: Sequence[str] | None = None, digits: int = 3) -> str:
-    """A GitHub-flavoured Markdown table of ``rows`` (floats with ``digits`` decimals)."""
+    """A GitHub-flavoured Markdown table of ``rows`` (floats with ``digits`` decimals);
+    ``(none)`` for no rows and no ``columns`` (a study without predicted cases)."""
+    if not rows and not columns:
+        return "(none)\n"
     columns = list(columns or rows[0])
     headers = list(headers or columns)
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]

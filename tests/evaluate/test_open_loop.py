@@ -15,12 +15,14 @@ from delaycomp.evaluate.open_loop import (
     open_loop_study,
     pool_replicas,
     replica_summary,
+    replicated_studies,
 )
 from delaycomp.evaluate.open_loop_figures import save_figures
-from delaycomp.predict.base import ZeroOrderHold
+from delaycomp.predict.base import PredictorSpec, ZeroOrderHold
 from delaycomp.predict.baselines import FirstOrderExtrapolation
 from delaycomp.predict.conventional import ConventionalPredictor
 from delaycomp.signals import COUPLING_VARIABLES, channel_seed, direction_of
+from delaycomp.sim.channel import parse_delay
 from delaycomp.sim.replay import replay
 
 FACTORIES = {
@@ -153,6 +155,24 @@ def test_replicas_pool_per_cell_and_interval_over_replicas():
     assert rows["pilstm"]["mean_ci"] == pytest.approx(T_975_1 * 7.5)
     assert rows["pilstm"]["max_cell"] == 40.0
     assert rows["conv"]["replicas"] == 1 and np.isnan(rows["conv"]["mean_ci"])
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_replicas_split_by_operator_and_predictor_give_the_whole_studys_numbers(jobs):
+    """One task per (replica, operator, predictor), over one pool or here: each replica's table
+    and replays equal a study of all operators and its predictors at once, in its order."""
+    runs = {op: synthetic_log(op, 300) for op in (1, 2)}
+    replicas = [{"conv": PredictorSpec("conv"), "extrapolate": PredictorSpec("extrapolate")},
+                {"delayed": PredictorSpec("delayed")}]
+    delay = parse_delay("1.25")
+    got = replicated_studies(runs, replicas, delay, seed=3, jobs=jobs)
+    for study, predictors in zip(got, replicas, strict=True):
+        whole = open_loop_study(runs, [p.name for p in predictors.values()], delay, seed=3)
+        assert study.table.rows == whole.table.rows
+        for op, v, label in ((2, "f_ew", next(iter(predictors))), (1, "x_mv", "delayed")):
+            if label in predictors:
+                assert np.array_equal(study.replays[op][v][label].predicted,
+                                      whole.replays[op][v][label].predicted)
 
 
 def test_table_writers(study, tmp_path):

@@ -253,19 +253,34 @@ def replicated_studies(runs: Mapping[int, Mapping[str, ArrayLike]],
                        seed: int = 0, *, jobs: int | None = None) -> list[OpenLoopStudy]:
     """One :func:`open_loop_study` of ``runs`` per replica (labels mapped to the predictors
     of that replica: the first holds every predictor, the others the further replicas of
-    the trained ones), each run over ``jobs`` processes by operator (``None`` or 1: here)."""
+    the trained ones), over ``jobs`` processes (``None`` or 1: here).
+
+    Every (replica, operator, predictor) is one task of one pool, the trained predictors (a
+    ``models`` option) first since they take longest: a replay's links are seeded from (seed,
+    operator, variable) and its predictor sees nothing of the others, so the split gives the
+    numbers of the whole, and the tables keep its order (operator, variable, predictor).
+    """
     from delaycomp.evaluate.grid import map_processes
 
+    tasks = [(k, op, label) for k, predictors in enumerate(replicas) for op in runs
+             for label in predictors]
+    order = sorted(range(len(tasks)),
+                   key=lambda i: "models" not in replicas[tasks[i][0]][tasks[i][2]].options)
+    args = [(op, runs[op], {label: replicas[k][label]}, delay_spec, seed)
+            for k, op, label in (tasks[i] for i in order)]
+    done = ([_replay_operator(*a) for a in args] if (jobs or 1) == 1
+            else map_processes(_replay_operator, args, jobs))
+    part = {tasks[i]: study for i, study in zip(order, done, strict=True)}
     studies = []
-    for predictors in replicas:
-        args = [(op, log, dict(predictors), delay_spec, seed) for op, log in runs.items()]
-        parts = ([_replay_operator(*a) for a in args] if (jobs or 1) == 1
-                 else map_processes(_replay_operator, args, jobs))
-        rows = tuple(r for p in parts for r in p.table.rows)
-        studies.append(OpenLoopStudy(OpenLoopTable(rows),
-                                     {op: p.replays[op] for p, (op, *_) in zip(parts, args,
-                                                                               strict=True)},
-                                     delay_spec, seed))
+    for k, predictors in enumerate(replicas):
+        rows, replays = [], {}
+        for op in runs:
+            by_label = {label: part[(k, op, label)] for label in predictors}
+            replays[op] = {v: {label: p.replays[op][v][label] for label, p in by_label.items()}
+                           for v in COUPLING_VARIABLES}
+            rows += [r for v in COUPLING_VARIABLES for p in by_label.values()
+                     for r in p.table.rows if r.variable == v]
+        studies.append(OpenLoopStudy(OpenLoopTable(tuple(rows)), replays, delay_spec, seed))
     return studies
 
 

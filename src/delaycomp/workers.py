@@ -12,8 +12,10 @@
 - :func:`signals_as_interrupt` makes SIGTERM and SIGHUP raise :class:`Terminated` (a
   ``KeyboardInterrupt``) in the main thread, so a ``kill PID`` or a closed terminal stops a
   command as Ctrl-C does: workers stopped, what was kept said, exit status 130.
-- :func:`cpu_time_s` is the CPU time of this process and of its children that have ended (the
-  workers of every pool that was shut down), the measure of a stage's CPU time.
+- :func:`cpu_time_s` is the CPU time of this process, of its children that have ended (the
+  workers of every pool that was shut down) and of the live workers of the pools registered
+  with :func:`counting_workers` (a pool kept for several stages), the measure of a stage's CPU
+  time.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ from collections.abc import Iterator
 
 from delaycomp import files
 
-__all__ = ["cpu_time_s", "watch_parent", "owner", "owner_alive", "signals_as_interrupt",
-           "Terminated", "PARENT_SIGNAL", "POLL_S", "ORPHANED_EXIT"]
+__all__ = ["cpu_time_s", "counting_workers", "watch_parent", "owner", "owner_alive",
+           "signals_as_interrupt", "Terminated", "PARENT_SIGNAL", "POLL_S", "ORPHANED_EXIT"]
 
 #: Signal the kernel sends a worker when its parent dies (a user signal: a plain SIGTERM
 #: from the pool's own shutdown keeps its usual meaning).
@@ -78,12 +80,43 @@ def _exit_orphaned() -> None:
     os._exit(ORPHANED_EXIT)
 
 
+#: Process pools whose live workers :func:`cpu_time_s` counts (:func:`counting_workers`).
+_COUNTED_POOLS: list = []
+
+
 def cpu_time_s() -> float:
-    """User + system CPU time, s, of this process and of its ended, waited-for children (a
-    pool's workers count once the pool has shut down; a Dask cluster's workers never)."""
+    """User + system CPU time, s, of this process, of its ended, waited-for children (a
+    pool's workers count once the pool has shut down; a Dask cluster's workers never) and of
+    the live workers of the pools in a :func:`counting_workers` block."""
     own = resource.getrusage(resource.RUSAGE_SELF)
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    return (own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+            + sum(_live_cpu_s(pool) for pool in _COUNTED_POOLS))
+
+
+def _live_cpu_s(pool) -> float:
+    """CPU time of the live workers of a ``ProcessPoolExecutor`` (psutil; one that has just
+    ended and is not yet waited for counts nowhere until it is)."""
+    import psutil
+
+    total = 0.0
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(psutil.Error, ValueError):
+            t = psutil.Process(proc.pid).cpu_times()
+            total += t.user + t.system
+    return total
+
+
+@contextlib.contextmanager
+def counting_workers(pool) -> Iterator[None]:
+    """Within this block :func:`cpu_time_s` counts the live workers of ``pool`` (a process
+    pool); shut the pool down (its workers waited for) inside the block, so that they move
+    from live to ended children without being counted twice or lost."""
+    _COUNTED_POOLS.append(pool)
+    try:
+        yield
+    finally:
+        _COUNTED_POOLS.remove(pool)
 
 
 def owner() -> tuple[str, int]:

@@ -163,6 +163,32 @@ def test_map_processes_keeps_the_order_of_its_arguments():
     assert map_processes(pow, [(2, 3), (3, 2), (5, 1)], jobs=2) == [8, 9, 5]
 
 
+def test_a_shared_pool_keeps_its_workers_and_counts_their_cpu_time(tmp_path):
+    """Inside ``shared_pool`` every map and grid runs on the same two workers, whose CPU time
+    counts while they live (and once, not twice, after the pool has ended); outside it each
+    map starts its own."""
+    from delaycomp.evaluate.grid import map_processes, shared_pool
+    from delaycomp.workers import cpu_time_s
+
+    outside = set(map_processes(os.getpid, [()] * 4, jobs=2))
+    start = cpu_time_s()
+    with shared_pool(2):
+        first = set(map_processes(os.getpid, [()] * 4, jobs=2))
+        work_start = cpu_time_s()
+        map_processes(sum, [(range(4 * 10**7),)] * 2, jobs=2)  # about a second of CPU
+        busy = cpu_time_s() - work_start
+        results = run_grid(_configs(n_seeds=2, max_time_s=2.0), jobs=2, out_dir=tmp_path)
+        again = set(map_processes(os.getpid, [()] * 4, jobs=2))
+        inside = cpu_time_s() - start
+    after = cpu_time_s() - start
+    assert len(first | again) <= 2 and not (first | again) & outside  # the grid kept them
+    assert len(results) == 8 and len(list(tmp_path.glob("*.json"))) == 8
+    assert busy > 0.3
+    # counted twice, the workers' time (most of ``inside``: their start, the sums, the grid)
+    # would come again; what comes is their exit
+    assert inside <= after < 1.5 * inside
+
+
 def _thread_env() -> tuple[str | None, int]:
     import torch
 

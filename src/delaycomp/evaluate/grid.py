@@ -54,9 +54,10 @@ from delaycomp.session.names import run_name
 from delaycomp.sim.channel import load_rtt_trace
 from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim.rover import load_rover_params, terrain_table_for
-from delaycomp.workers import owner, owner_alive, watch_parent
+from delaycomp.workers import counting_workers, owner, owner_alive, watch_parent
 
-__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "GridInterrupted",
+__all__ = ["run_grid", "default_jobs", "process_pool", "map_processes", "shared_pool",
+           "GridInterrupted",
            "CHUNKS_PER_WORKER", "LOCKSTEP_SLOTS"]
 
 #: Thread-count variables read by numpy's BLAS, numba and torch when they are imported.
@@ -111,20 +112,47 @@ def process_pool(jobs: int) -> ProcessPoolExecutor:
                           initializer=watch_parent, initargs=(os.getpid(),))
 
 
+#: The pool of the :func:`shared_pool` block in force, with its number of workers.
+_SHARED: list[tuple[ProcessPoolExecutor, int]] = []
+
+
+@contextlib.contextmanager
+def shared_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
+    """Within this block every local pool (:func:`run_grid` without a scheduler,
+    :func:`map_processes`) is one pool of ``jobs`` worker processes, started once: a
+    reproduction's stages pay for the workers' start (the interpreter, the imports, the
+    compiled kernels loaded from the disk cache) once, not once per stage. Their CPU time
+    counts in :func:`~delaycomp.workers.cpu_time_s` while they live
+    (:func:`~delaycomp.workers.counting_workers`)."""
+    pool = process_pool(jobs)
+    _SHARED.append((pool, jobs))
+    try:
+        with counting_workers(pool):
+            try:
+                yield pool
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+    finally:
+        _SHARED.remove((pool, jobs))
+
+
 def map_processes(fn, args: Sequence[tuple], jobs: int) -> list:
-    """``[fn(*a) for a in args]`` over a fresh pool of ``min(jobs, len(args))`` processes.
+    """``[fn(*a) for a in args]`` over a fresh pool of ``min(jobs, len(args))`` processes (the
+    :func:`shared_pool` if one is in force).
 
     On Ctrl-C the pending calls are cancelled and the workers terminated at once (a pool's own
     exit would wait for every queued call to run).
     """
-    pool = process_pool(min(jobs, len(args)))
+    shared = bool(_SHARED)
+    pool = _SHARED[-1][0] if shared else process_pool(min(jobs, len(args)))
     futures = {pool.submit(fn, *a): i for i, a in enumerate(args)}
     try:
         out = [f.result() for f in futures]
     except KeyboardInterrupt:
         _stop(pool, futures)
         raise
-    pool.shutdown()
+    if not shared:
+        pool.shutdown()
     return out
 
 
@@ -205,8 +233,13 @@ def _prepare(configs: Sequence[EpisodeConfig]) -> None:
 
 @contextlib.contextmanager
 def _executor(jobs: int, scheduler: str | None) -> Iterator[tuple[Executor, int]]:
-    """Local processes, or a client of the Dask scheduler at ``scheduler``; with the number of
-    workers (``jobs`` locally, the cluster's workers when it connected)."""
+    """Local processes (the :func:`shared_pool` if one is in force), or a client of the Dask
+    scheduler at ``scheduler``; with the number of workers (``jobs`` locally, at most the
+    shared pool's, the cluster's workers when it connected)."""
+    if scheduler is None and _SHARED:
+        pool, size = _SHARED[-1]
+        yield pool, min(jobs, size)
+        return
     if scheduler is None:
         pool = process_pool(jobs)
         try:

@@ -39,6 +39,7 @@ edited training profile reruns training and what follows, but not the simulation
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
@@ -70,7 +71,7 @@ from delaycomp.evaluate.artefacts import (
     TrainedModels,
     TunedProfile,
 )
-from delaycomp.evaluate.grid import map_processes
+from delaycomp.evaluate.grid import map_processes, shared_pool
 from delaycomp.files import FolderLock
 from delaycomp.signals import COUPLING_VARIABLES
 
@@ -663,16 +664,18 @@ def _reproduce(pipe: Pipeline) -> Path:
 
     profile, log = pipe.profile, pipe.log
     start, start_cpu = time.perf_counter(), cpu_time_s()
-    pipe.logs()
-    pipe.dataset()
-    if profile.tune:
-        pipe.tune()
-    pipe.train()
-    pipe.table2()
-    pipe.open_loop()
-    pipe.closed_loop()
-    pipe.generalisation()
-    pipe.track_maps()
+    # one pool of workers for every stage: each start costs seconds of imports and kernel loads
+    with shared_pool(pipe.jobs) if pipe.jobs > 1 else contextlib.nullcontext():
+        pipe.logs()
+        pipe.dataset()
+        if profile.tune:
+            pipe.tune()
+        pipe.train()
+        pipe.table2()
+        pipe.open_loop()
+        pipe.closed_loop()
+        pipe.generalisation()
+        pipe.track_maps()
     art = pipe.artefacts
     path = write_report(profile, pipe.out_dir, list(pipe.results.values()),
                         table2=art["table2"], open_loop=art["open-loop"],

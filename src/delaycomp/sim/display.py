@@ -43,13 +43,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
+from numba import njit
 from pydantic import AfterValidator, Field
-from scipy.signal import lfilter
 
 from delaycomp.config import ConfigError, StrictModel, load_toml, packaged_config
 from delaycomp.plugins import Kind, PluginError
@@ -178,6 +178,85 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+# --- the replay's kernels -------------------------------------------------------------------
+# They do numpy's and scipy's operations, in their order, on one number at a time, so the rows
+# are the same bits as the array code they replace (tests/sim/test_display_kernels.py):
+# ``np.searchsorted(side="right")`` is the count of the times at or before, ``np.clip`` is
+# ``min(max(x, lo), hi)``, ``lfilter([a], [1, a - 1], zi=...)`` is scipy's direct form II
+# transposed recursion ``y = z + b0 x; z = x b1 - y a1`` with its zero-padded ``b1 = 0``, and
+# ``np.cumsum`` adds from its first element on. No fastmath: no reassociation, no fused
+# multiply-add.
+
+
+@njit(cache=True)
+def _command_at(t_sent, x_sent, n_sent, tau_s, lag_s, k_s, lim_v, lim_w):
+    """``clip(k_s x_m)`` of the newest command sent by ``tau_s - lag_s`` (``(0, 0)`` before
+    any): the two joints, m/s and rad/s."""
+    q, lo, hi = tau_s - lag_s + 1e-9, 0, n_sent
+    while lo < hi:  # the first command sent after q
+        mid = (lo + hi) // 2
+        if t_sent[mid] <= q:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo == 0:
+        return 0.0, 0.0
+    c_v, c_w = x_sent[lo - 1, 0] * k_s, x_sent[lo - 1, 1] * k_s
+    c_v = c_v if c_v > -lim_v else -lim_v
+    c_w = c_w if c_w > -lim_w else -lim_w
+    return (c_v if c_v < lim_v else lim_v), (c_w if c_w < lim_w else lim_w)
+
+
+@njit(cache=True)
+def _commands_into(t_sent, x_sent, n_sent, tau_s, lag_s, k_s, lim_v, lim_w, out):
+    """:func:`_command_at` at each of ``tau_s`` into the rows of ``out``."""
+    for k in range(len(tau_s)):
+        out[k, 0], out[k, 1] = _command_at(t_sent, x_sent, n_sent, tau_s[k], lag_s, k_s,
+                                           lim_v, lim_w)
+
+
+@njit(cache=True)
+def _replay_motion(t_sent, x_sent, n_sent, t0_s, dt_s, lag_s, k_s, lim_v, lim_w, eta_v,
+                   eta_w, follow, v0, w0, heading0_rad, rows, v, mid):
+    """The replay's times, speeds, headings and distances: ``rows[:, 0, 3, 4, 5]``, the speed
+    ``v`` of each step and its mid-step heading ``mid`` (:meth:`DisplayPredictor.replay`)."""
+    n = len(v)
+    a1 = follow - 1.0
+    z_v, z_w = (1.0 - follow) * v0, (1.0 - follow) * w0
+    h_sum = driven = turned = 0.0
+    rows[0, 0] = t0_s + dt_s * 0.0
+    rows[0, 3], rows[0, 4], rows[0, 5] = heading0_rad + 0.0, 0.0, 0.0
+    for k in range(n):
+        c_v, c_w = _command_at(t_sent, x_sent, n_sent, rows[k, 0], lag_s, k_s, lim_v, lim_w)
+        c_v, c_w = c_v * eta_v, c_w * eta_w
+        v_k = z_v + follow * c_v
+        z_v = c_v * 0.0 - v_k * a1
+        w_k = z_w + follow * c_w
+        z_w = c_w * 0.0 - w_k * a1
+        yaw = -w_k * dt_s
+        step_m, step_rad = abs(v_k) * dt_s, abs(w_k) * dt_s
+        h_sum = yaw if k == 0 else h_sum + yaw
+        driven = step_m if k == 0 else driven + step_m
+        turned = step_rad if k == 0 else turned + step_rad
+        v[k], mid[k] = v_k, rows[k, 3] + 0.5 * yaw
+        rows[k + 1, 0] = t0_s + dt_s * float(k + 1)
+        rows[k + 1, 3], rows[k + 1, 4], rows[k + 1, 5] = heading0_rad + h_sum, driven, turned
+
+
+@njit(cache=True)
+def _replay_position(v, cos_mid, sin_mid, dt_s, x0_m, y0_m, rows):
+    """The replay's positions ``rows[:, 1, 2]`` from the speeds and mid-step headings'
+    cosines and sines (:meth:`DisplayPredictor.replay`)."""
+    x_sum = y_sum = 0.0
+    rows[0, 1], rows[0, 2] = x0_m + 0.0, y0_m + 0.0
+    for k in range(len(v)):
+        step = v[k] * dt_s
+        dx, dy = step * cos_mid[k], step * sin_mid[k]
+        x_sum = dx if k == 0 else x_sum + dx
+        y_sum = dy if k == 0 else y_sum + dy
+        rows[k + 1, 1], rows[k + 1, 2] = x0_m + x_sum, y0_m + y_sum
+
+
 @register_display("predicted")
 class DisplayPredictor:
     """Kinematic skid-steer replay of the sent commands from the newest delayed pose.
@@ -233,10 +312,11 @@ class DisplayPredictor:
         """The commands the rover executes at its times ``tau_s`` before slip, ``(n, 2)``:
         ``clip(k_s x_m)`` of the newest command sent by ``tau_s - lag_s`` (zero before any),
         m/s and rad/s."""
-        i = np.searchsorted(self._t[:self._n], tau_s - self.lag_s + 1e-9, side="right") - 1
-        out = np.where((i >= 0)[:, None], self._x[np.maximum(i, 0)], 0.0) * self.k_s
-        lim = np.asarray(self.limits)
-        return np.clip(out, -lim, lim) if self._n else np.zeros((len(tau_s), 2))
+        tau_s = np.asarray(tau_s, dtype=float)
+        out = np.empty((len(tau_s), 2))
+        _commands_into(self._t, self._x, self._n, tau_s, self.lag_s, self.k_s,
+                       self.limits[0], self.limits[1], out)
+        return out
 
     def _learn(self, t_s: float, view: View) -> None:
         """A view's speed and yaw rate against the command the model says ran then: the
@@ -268,27 +348,20 @@ class DisplayPredictor:
     def replay(self, anchor: View, t_end_s: float) -> np.ndarray:
         """Rows ``[t_s, x_m, y_m, heading_rad, driven_m, turned_rad]`` every tick from the
         anchor's time stamp to ``t_end_s`` (at least the anchor's row)."""
-        dt, a = self.dt_s, self._follow
-        t0 = anchor.send_time_s
+        dt, t0 = self.dt_s, anchor.send_time_s
         n = max(0, math.ceil((t_end_s - t0) / dt - 1e-6))
-        t = t0 + dt * np.arange(n + 1)
-        c = self.commands_at(t[:-1]) * np.asarray(self.efficiency)
-        # first order from the shown speed and yaw rate: y_k = a c_k + (1 - a) y_(k-1)
-        v = lfilter([a], [1.0, a - 1.0], c[:, 0], zi=[(1.0 - a) * anchor.v_s])[0]
-        w = lfilter([a], [1.0, a - 1.0], c[:, 1], zi=[(1.0 - a) * anchor.w_s])[0]
-        yaw = -w * dt  # counter-clockwise heading change per tick
-        h = anchor.heading_rad + np.concatenate([[0.0], np.cumsum(yaw)])
-        mid = h[:-1] + 0.5 * yaw
-        out = np.empty((n + 1, 6))
-        out[:, 0], out[:, 3] = t, h
-        out[:, 1] = anchor.x_m + np.concatenate([[0.0], np.cumsum(v * dt * np.cos(mid))])
-        out[:, 2] = anchor.y_m + np.concatenate([[0.0], np.cumsum(v * dt * np.sin(mid))])
-        out[:, 4] = np.concatenate([[0.0], np.cumsum(np.abs(v) * dt)])
-        out[:, 5] = np.concatenate([[0.0], np.cumsum(np.abs(w) * dt)])
-        return out
+        rows, v, mid = np.empty((n + 1, 6)), np.empty(n), np.empty(n)
+        _replay_motion(self._t, self._x, self._n, t0, dt, self.lag_s, self.k_s,
+                       self.limits[0], self.limits[1], self.efficiency[0], self.efficiency[1],
+                       self._follow, anchor.v_s, anchor.w_s, anchor.heading_rad, rows, v, mid)
+        # numpy's own cos and sin (its SIMD ones where the machine has them), as ever
+        _replay_position(v, np.cos(mid), np.sin(mid), dt, anchor.x_m, anchor.y_m, rows)
+        return rows
 
-    def _estimate(self, t_s: float, anchor: View, jump: tuple[float, float]
+    def _estimate(self, t_s: float, anchor: View, before: np.ndarray | None = None
                   ) -> DisplayEstimate:
+        """The estimate at ``t_s`` from ``anchor``; its jump from the present pose ``before``
+        this tick's correction (``None``: no correction, no jump)."""
         end = max(t_s, (self._t[self._n - 1] if self._n else t_s) + self.lag_s)
         rows = self.replay(anchor, end)
         i = min(max(round((t_s - anchor.send_time_s) / self.dt_s), 0), len(rows) - 1)
@@ -296,10 +369,14 @@ class DisplayPredictor:
         p = self.p
         radius = p.envelope_base_m + (p.envelope_growth + p.envelope_slip_gain * slip) * rows[
             i:, 4]
-        x, y, h = rows[i, 1:4]
+        x, y, h = float(rows[i, 1]), float(rows[i, 2]), float(rows[i, 3])
+        jump_m = jump_rad = 0.0
+        if before is not None:
+            jump_m = math.hypot(x - before[0], y - before[1])
+            jump_rad = abs(_wrap(h - before[2]))
         self._shown, self._shown_anchor = DisplayEstimate(
-            t_s, float(x), float(y), float(h), t_s - anchor.send_time_s, rows[i:, 1:4].copy(),
-            radius, p.heading_base_rad + p.heading_growth * float(rows[i, 5]), jump[0], jump[1],
+            t_s, x, y, h, t_s - anchor.send_time_s, rows[i:, 1:4].copy(), radius,
+            p.heading_base_rad + p.heading_growth * float(rows[i, 5]), jump_m, jump_rad,
             slip), anchor
         return self._shown
 
@@ -309,16 +386,12 @@ class DisplayPredictor:
         the display's estimate (``None`` before any view)."""
         self._note_command(t_s, x_m_sent)
         if view is None:
-            return None if self.anchor is None else self._estimate(t_s, self.anchor, (0.0, 0.0))
+            return None if self.anchor is None else self._estimate(t_s, self.anchor)
         before = None if self.anchor is None else self._present(t_s, self.anchor)
         self._learn(t_s, view)
         if self.anchor is None or view.send_time_s > self.anchor.send_time_s:
             self.anchor = view
-        shown = self._estimate(t_s, self.anchor, (0.0, 0.0))
-        if before is None:
-            return shown
-        return replace(shown, jump_m=math.hypot(shown.x_m - before[0], shown.y_m - before[1]),
-                       jump_rad=abs(_wrap(shown.heading_rad - before[2])))
+        return self._estimate(t_s, self.anchor, before)
 
     def _present(self, t_s: float, anchor: View) -> np.ndarray:
         """The present pose the replay from ``anchor`` gives at ``t_s``: the previous tick's
@@ -355,7 +428,7 @@ class OracleDisplay(DisplayPredictor):
             self._learn(t_s, view)
         x, y, h, v, w = self.truth()
         self.anchor = View(t_s, t_s, x, y, h, v, w)
-        return self._estimate(t_s, self.anchor, (0.0, 0.0))
+        return self._estimate(t_s, self.anchor)
 
 
 def make_display(name: str, params: PredictorParams, k_s: float, limits: Sequence[float],

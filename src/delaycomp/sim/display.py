@@ -285,7 +285,7 @@ class DisplayPredictor:
         self._x = np.empty((0, 2))
         self._n = 0
         self._pairs: deque[tuple[float, float, float, float, float]] = deque()
-        self._sums = np.zeros(4)  # sum c m, sum c c of the speed and the yaw joint
+        self._sums = [0.0, 0.0, 0.0, 0.0]  # sum c m, sum c c: the speed, the yaw joint
         self.anchor: View | None = None
         self._shown: DisplayEstimate | None = None
         self._shown_anchor: View | None = None
@@ -325,24 +325,30 @@ class DisplayPredictor:
         self.lag.note_view(view.send_time_s, view.arrival_time_s - view.send_time_s, view.v_s,
                            view.w_s)
         self.lag_s = max(self.lag.update(t_s) - self.p.response_s, 0.0)
-        c = self.commands_at(np.array([view.send_time_s - self.p.response_s]))[0]
+        c = _command_at(self._t, self._x, self._n, view.send_time_s - self.p.response_s,
+                        self.lag_s, self.k_s, self.limits[0], self.limits[1])
         pair = (view.send_time_s, *self._terms(c, (view.v_s, view.w_s)))
         self._pairs.append(pair)
-        self._sums += pair[1:]
-        while self._pairs and self._pairs[0][0] < view.send_time_s - self.p.efficiency_window_s:
-            self._sums -= self._pairs.popleft()[1:]
+        sums = self._sums  # float by float, in the order numpy's array of them added
+        for j in range(4):
+            sums[j] += pair[j + 1]
+        since = view.send_time_s - self.p.efficiency_window_s
+        while self._pairs and self._pairs[0][0] < since:
+            gone = self._pairs.popleft()
+            for j in range(4):
+                sums[j] -= gone[j + 1]
         lo, hi = self.p.efficiency_bounds
-        eta = [min(max(self._sums[2 * j] / self._sums[2 * j + 1], lo), hi)
-               if self._sums[2 * j + 1] > 1e-12 else self.efficiency[j] for j in (0, 1)]
+        eta = [min(max(sums[2 * j] / sums[2 * j + 1], lo), hi)
+               if sums[2 * j + 1] > 1e-12 else self.efficiency[j] for j in (0, 1)]
         self.efficiency = (eta[0], eta[1])
 
-    def _terms(self, c: np.ndarray, measured: tuple[float, float]) -> tuple[float, ...]:
+    def _terms(self, c: tuple[float, float], measured: tuple[float, float]
+               ) -> tuple[float, ...]:
         """``(c m, c c)`` of each joint whose command is large enough to count, else 0."""
-        out = []
-        for cj, mj, floor in zip(c, measured, self.p.min_command, strict=True):
-            used = abs(cj) >= floor
-            out += [cj * mj if used else 0.0, cj * cj if used else 0.0]
-        return tuple(out)
+        (c_v, c_w), (m_v, m_w), (floor_v, floor_w) = c, measured, self.p.min_command
+        used_v, used_w = abs(c_v) >= floor_v, abs(c_w) >= floor_w
+        return (c_v * m_v if used_v else 0.0, c_v * c_v if used_v else 0.0,
+                c_w * m_w if used_w else 0.0, c_w * c_w if used_w else 0.0)
 
     # --- the replay -------------------------------------------------------------------------
     def replay(self, anchor: View, t_end_s: float) -> np.ndarray:

@@ -219,7 +219,11 @@ def _commands_into(t_sent, x_sent, n_sent, tau_s, lag_s, k_s, lim_v, lim_w, out)
 def _replay_motion(t_sent, x_sent, n_sent, t0_s, dt_s, lag_s, k_s, lim_v, lim_w, eta_v,
                    eta_w, follow, v0, w0, heading0_rad, rows, v, mid):
     """The replay's times, speeds, headings and distances: ``rows[:, 0, 3, 4, 5]``, the speed
-    ``v`` of each step and its mid-step heading ``mid`` (:meth:`DisplayPredictor.replay`)."""
+    ``v`` of each step and its mid-step heading ``mid`` (:meth:`DisplayPredictor.replay`).
+
+    Speed and yaw rate follow the command times the efficiency in first order from the shown
+    ones, ``y_k = a c_k + (1 - a) y_(k-1)`` with ``a = follow``; the counter-clockwise heading
+    changes by ``-w dt`` a tick."""
     n = len(v)
     a1 = follow - 1.0
     z_v, z_w = (1.0 - follow) * v0, (1.0 - follow) * w0
@@ -357,11 +361,14 @@ class DisplayPredictor:
         dt, t0 = self.dt_s, anchor.send_time_s
         n = max(0, math.ceil((t_end_s - t0) / dt - 1e-6))
         rows, v, mid = np.empty((n + 1, 6)), np.empty(n), np.empty(n)
-        _replay_motion(self._t, self._x, self._n, t0, dt, self.lag_s, self.k_s,
+        # floats: one compiled signature whatever number types a View holds
+        _replay_motion(self._t, self._x, self._n, float(t0), dt, self.lag_s, self.k_s,
                        self.limits[0], self.limits[1], self.efficiency[0], self.efficiency[1],
-                       self._follow, anchor.v_s, anchor.w_s, anchor.heading_rad, rows, v, mid)
+                       self._follow, float(anchor.v_s), float(anchor.w_s),
+                       float(anchor.heading_rad), rows, v, mid)
         # numpy's own cos and sin (its SIMD ones where the machine has them), as ever
-        _replay_position(v, np.cos(mid), np.sin(mid), dt, anchor.x_m, anchor.y_m, rows)
+        _replay_position(v, np.cos(mid), np.sin(mid), dt, float(anchor.x_m),
+                         float(anchor.y_m), rows)
         return rows
 
     def _estimate(self, t_s: float, anchor: View, before: np.ndarray | None = None

@@ -34,6 +34,7 @@ from delaycomp.sim.episode import EpisodeConfig
 from delaycomp.sim import grip, haptic, latency, operators, rover, tracks
 _warm_up(EpisodeConfig.make(parse_delay("0.3"), case="delayed", track="A"))
 kernels = {"latency._centred_changes": latency._centred_changes, "latency._std": latency._std,
+           "latency._correlations": latency._correlations,
            "operators._steer": operators._steer, "operators._hands": operators._hands,
            "rover._rover_tick": rover._rover_tick, "haptic._master_step": haptic._master_step,
            "haptic._master_forces": haptic._master_forces, "grip._feel": grip._feel,

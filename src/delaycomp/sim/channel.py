@@ -366,6 +366,12 @@ class Link:
         self._seq = 0
         self._pushed = 0  # tie-breaker: equal arrival times leave in sending order
         self._queue_free_s = -math.inf  # in-order links: when the queue's last packet leaves
+        # the spec's numbers for :meth:`send` (the spec is immutable); a fixed delay without
+        # impairments draws nothing: one packet, no random number
+        self._fixed_s = {"none": 0.0, "constant": spec.delay_s}.get(spec.kind)
+        if spec.duplicate or spec.reorder_s or spec.loss:
+            self._fixed_s = None
+        self._in_order = spec.in_order
 
     def reset(self) -> None:
         """Drop everything in flight and restart the sequence numbers (random state kept)."""
@@ -404,8 +410,18 @@ class Link:
         sent twice with probability ``spec.duplicate``; each copy draws its own random delay
         and loss.
         """
-        seq, spec = self._seq, self.spec
-        self._seq += 1
+        seq = self._seq
+        self._seq = seq + 1
+        if self._fixed_s is not None:  # the loop below for one copy, nothing drawn
+            arrival = t_s + self._fixed_s
+            if self._in_order:
+                arrival = max(arrival, self._queue_free_s)
+                self._queue_free_s = arrival
+            self._pushed += 1
+            heapq.heappush(self._in_flight,
+                           (arrival, self._pushed, Packet(seq, t_s, arrival, payload)))
+            return seq
+        spec = self.spec
         copies = 2 if spec.duplicate and self._rng.random() < spec.duplicate else 1
         for _ in range(copies):
             arrival = t_s + self._delay(seq)
@@ -506,4 +522,9 @@ class Receiver:
         newest = self.newest
         if newest is None:
             return [None] * len(variables)
-        return [sample_of(newest, v) for v in variables]
+        payload, seq, sent, arrived = (newest.payload, newest.seq, newest.send_time_s,
+                                       newest.arrival_time_s)
+        try:
+            return [Sample(seq, float(payload[v]), sent, arrived) for v in variables]
+        except KeyError:  # the error of :func:`sample_of`
+            return [sample_of(newest, v) for v in variables]

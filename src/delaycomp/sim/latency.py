@@ -146,10 +146,22 @@ def lag_correlation(t_hand_s: np.ndarray, hand: np.ndarray, t_shown_s: np.ndarra
     # flat), the rows centred in numba, the products in numpy (BLAS)
     a, a_squares, b = _centred_changes(*(np.asarray(v, dtype=np.float64) for v in (
         t_hand_s, hand, t_shown_s, shown, lags_s[covered])))
-    denominator = np.sqrt(a_squares * (b @ b))
-    out[covered] = np.divide(a @ b, denominator, out=np.zeros(len(a)),
-                             where=denominator > 1e-12)
+    _correlations(a @ b, a_squares, b @ b, covered, out)
     return out
+
+
+@njit(cache=True)
+def _correlations(ab, a_squares, bb, covered, out):
+    """Into ``out`` where ``covered``, in order: ``ab / sqrt(a_squares * bb)``, 0 where that
+    denominator is 1e-12 or less (the correlations of :func:`lag_correlation`, numpy's
+    ``np.divide(ab, np.sqrt(a_squares * bb), where=...)`` element by element: the same
+    bits)."""
+    k = 0
+    for i in range(len(out)):
+        if covered[i]:
+            denominator = math.sqrt(a_squares[k] * bb)
+            out[i] = ab[k] / denominator if denominator > 1e-12 else 0.0
+            k += 1
 
 
 @njit(cache=True)

@@ -137,14 +137,14 @@ class TeleopLoop:
     # --- the four phases --------------------------------------------------------------------
     def observe_begin(self) -> None:
         """The rover reports ``f_e`` and its pose backward; the station takes what arrived."""
-        t = self.t_s
+        t = self.k * self.dt_s
         payload, self._tick = self.rover_side.report(t)
         self.backward.send(t, payload)
         self.station.receive(t, self.backward.deliver(t))
 
     def observe_end(self, f_used: Sequence[float]) -> Observation:
         """The station's feedback from the backward estimates; ``x_m`` sent forward."""
-        t = self.t_s
+        t = self.k * self.dt_s
         if self.oracle:
             f_used = (self._tick["f_ev"], self._tick["f_ew"])
         obs, payload, fields = self.station.feedback(t, f_used)
@@ -155,19 +155,20 @@ class TeleopLoop:
     def act_begin(self, command: Sequence[float]) -> None:
         """The master advances with ``command``; the rover takes what arrived."""
         self._tick.update(self.station.actuate(command))
-        t = self.t_s
+        t = self.k * self.dt_s
         self.rover_side.receive(t, self.forward.deliver(t))
 
     def act_end(self, x_used: Sequence[float]) -> dict[str, float]:
         """The rover acts on the forward estimates for one tick; return the tick record. This
         ends the tick: the loop moves on to the next one."""
-        tick = self._tick
+        tick, t = self._tick, self.k * self.dt_s
         z, d = self.track.project(tick["x_m"], tick["y_m"], self._z_hint)
         self._z_hint = z
         if self.oracle:
             x_used, age_s = (tick["x_mv"], tick["x_mw"]), 0.0
         else:
-            age_s = self.rover_side.link_end.age_s(self.t_s)
-        tick.update(self.rover_side.act(self.t_s, x_used, age_s), z_m=z, d_m=d)
+            age_s = self.rover_side.link_end.age_s(t)
+        tick.update(self.rover_side.act(t, x_used, age_s))
+        tick["z_m"], tick["d_m"] = z, d
         self.k += 1
         return tick

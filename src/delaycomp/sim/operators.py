@@ -364,6 +364,9 @@ class SimulatedOperator:
             track.half_width_m, track.end_z_m + 0.1, track.ds_m])
         self._hand_consts = np.array([self._smooth_a, p.max_speed_change_mps2 * dt_s,
                                       p.max_turn_change_radps2 * dt_s])
+        #: the track's arrays :func:`_steer` reads
+        self._track_arrays = (track.centre_xy_m, track.heading_rad, track.z_m,
+                              track.curvature_1pm)
         self.reset()
 
     def reset(self) -> None:
@@ -392,25 +395,30 @@ class SimulatedOperator:
         self._views.append(view)
 
     def _current_view(self, now_s: float) -> View | None:
-        limit = now_s - self.p.perception_delay_s
-        while self._views and self._views[0].arrival_time_s <= limit + 1e-9:
-            v = self._views.popleft()
-            if self._seen is None or v.send_time_s > self._seen.send_time_s:
-                self._seen = v
-                self.forward_latency.note_view(v.send_time_s, v.arrival_time_s - v.send_time_s,
-                                               v.v_s, v.w_s)
+        views = self._views
+        if views:
+            limit = now_s - self.p.perception_delay_s
+            while views and views[0].arrival_time_s <= limit + 1e-9:
+                v = views.popleft()
+                if self._seen is None or v.send_time_s > self._seen.send_time_s:
+                    self._seen = v
+                    self.forward_latency.note_view(v.send_time_s,
+                                                   v.arrival_time_s - v.send_time_s, v.v_s,
+                                                   v.w_s)
         return self._seen
 
     def decide(self, now_s: float, u_m: np.ndarray) -> np.ndarray:
         """Command for both joints now: ``[x_mv (m/s), x_mw (rad/s, > 0 right)]``, given the
         force the hand feels now (``u_m`` on joints v, w)."""
-        self._felt.append(float(u_m[0]))
-        felt_loss_mps = max(-self._felt.popleft(), 0.0) / self.feedback_gain
+        felt = self._felt
+        felt.append(float(u_m[0]))
+        felt_loss_mps = max(-felt.popleft(), 0.0) / self.feedback_gain
         target_v, target_w = self._target(now_s)
-        if self.reflex is not None:
-            self.reflex.update(now_s, u_m)
-            self.hand.set_grip(self.reflex.grip)
-            if self.reflex.holding:  # stop commanding and wait for the hand to calm
+        reflex = self.reflex
+        if reflex is not None:
+            reflex.update(now_s, u_m)
+            self.hand.set_grip(reflex.grip)
+            if reflex.holding:  # stop commanding and wait for the hand to calm
                 target_v = target_w = 0.0
         if target_v > 0.0:
             target_v = max(target_v - self.p.slip_yield * felt_loss_mps, 0.0)
@@ -428,11 +436,9 @@ class SimulatedOperator:
             return 0.0, 0.0
         x, y, heading, latency = self._perceived_pose(now_s, view)
         self.perceived_latency_s = latency
-        t = self.track
         z, d, theta_near, v, w_ccw, past_end = _steer(
-            t.centre_xy_m, t.heading_rad, t.z_m, t.curvature_1pm, self._steer_consts, x, y,
-            heading, latency, math.nan if self._z_hint is None else self._z_hint, noise,
-            self._seen_noise.state)
+            *self._track_arrays, self._steer_consts, x, y, heading, latency,
+            math.nan if self._z_hint is None else self._z_hint, noise, self._seen_noise.state)
         self._z_hint = z
         if past_end:
             self.done = True
@@ -459,8 +465,9 @@ class SimulatedOperator:
         ahead = p.lead * latency
         yaw_ccw = -view.w_s
         heading = view.heading_rad + yaw_ccw * ahead
-        x = view.x_m + view.v_s * ahead * math.cos(view.heading_rad + 0.5 * yaw_ccw * ahead)
-        y = view.y_m + view.v_s * ahead * math.sin(view.heading_rad + 0.5 * yaw_ccw * ahead)
+        mid = view.heading_rad + 0.5 * yaw_ccw * ahead
+        x = view.x_m + view.v_s * ahead * math.cos(mid)
+        y = view.y_m + view.v_s * ahead * math.sin(mid)
         return x, y, heading, latency
 
     def _move_and_wait(self, now_s: float, view: View, latency: float, d: float,

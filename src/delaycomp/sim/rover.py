@@ -424,6 +424,9 @@ class Rover:
                             ffc.velocity_noise_mps, ffc.yaw_rate_noise_radps])
         self._meas = np.zeros(2)  # v_s, w_s measured (paper convention)
         self.measured = RoverMeasurement(0.0, 0.0)
+        lim = params.limits
+        self._limits = (lim.max_speed_mps, lim.max_yaw_rate_radps)
+        self._n_sub: dict[float, int] = {}  # substeps of a step of dt_s, by dt_s
 
     def reset(self, x_m: float, y_m: float, heading_rad: float) -> None:
         """Place the rover at rest at a pose."""
@@ -478,9 +481,8 @@ class Rover:
 
     def saturate(self, u_sv: float, u_sw: float) -> tuple[float, float]:
         """The velocity command clipped to the safe limits (what the rover actually executes)."""
-        lim = self.params.limits
-        return (min(max(u_sv, -lim.max_speed_mps), lim.max_speed_mps),
-                min(max(u_sw, -lim.max_yaw_rate_radps), lim.max_yaw_rate_radps))
+        v_max, w_max = self._limits
+        return min(max(u_sv, -v_max), v_max), min(max(u_sw, -w_max), w_max)
 
     def step(self, u_sv: float, u_sw: float, dt_s: float) -> RoverMeasurement:
         """Apply the velocity command ``u_s`` for ``dt_s`` seconds; return the measurement.
@@ -489,11 +491,13 @@ class Rover:
         (:func:`_rover_tick`): wheel commands with the FFC, the substeps, the noisy
         measurement (two normal draws of the rover's generator) and the slip estimate.
         """
-        n_sub = max(1, round(dt_s * self.params.integration.rate_hz))
+        n_sub = self._n_sub.get(dt_s)
+        if n_sub is None:
+            n_sub = self._n_sub[dt_s] = max(1, round(dt_s * self.params.integration.rate_hz))
         _rover_tick(self.state, self.slip_hat, self.omega_cmd, u_sv, u_sw,
                     self.rng.standard_normal(2), dt_s, n_sub, self._q, self._p, *self._tabs,
                     self._grid, *self._field_args(), self.wheel_out, self._meas)
-        self.measured = RoverMeasurement(float(self._meas[0]), float(self._meas[1]))
+        self.measured = RoverMeasurement(*self._meas.tolist())
         return self.measured
 
     def _update_slip_estimate(self, v_meas: float, w_meas: float, dt_s: float) -> None:

@@ -225,8 +225,8 @@ class StationSide:
                 ) -> tuple[Observation, dict[str, float], dict[str, float]]:
         """Master input ``u_m = -k_m f_used`` (eq 8/8') with the filtered ``x_m`` of this tick;
         return the observation, the forward payload (``x_m``) and the logged fields."""
-        master = self.master
-        newest = self.link_end.receiver.newest
+        master, link_end = self.master, self.link_end
+        newest = link_end.receiver.newest
         new_view = newest is not None and newest.seq != self._last_view_seq
         if new_view:
             self._last_view_seq = newest.seq
@@ -234,20 +234,21 @@ class StationSide:
             self._view = View(newest.send_time_s, newest.arrival_time_s, pl["x"], pl["y"],
                               pl["heading"], pl["v_s"], pl["w_s"])
         u_m = self._u_m  # in place: the master reads it, the observation gets a copy
-        u_m[0] = master_input(self.k_m, f_used[0])
-        u_m[1] = master_input(self.k_m, f_used[1])
-        f_h = master.f_h()
-        rx = self.link_end.received()
-        fields = {"x_mv": x_m[0], "x_mw": x_m[1], "f_ev_rx": rx[0], "f_ew_rx": rx[1],
+        u_mv = u_m[0] = master_input(self.k_m, f_used[0])
+        u_mw = u_m[1] = master_input(self.k_m, f_used[1])
+        f_hv, f_hw = master.f_h().tolist()
+        f_ev_rx, f_ew_rx = link_end.received()
+        x_mv, x_mw = x_m
+        fields = {"x_mv": x_mv, "x_mw": x_mw, "f_ev_rx": f_ev_rx, "f_ew_rx": f_ew_rx,
                   "f_ev_used": f_used[0], "f_ew_used": f_used[1],
-                  "f_e_age_s": self.link_end.age_s(t_s), "u_mv": self._u_m[0],
-                  "u_mw": self._u_m[1], "f_hv": f_h[0], "f_hw": f_h[1]}
+                  "f_e_age_s": link_end.age_s(t_s), "u_mv": u_mv, "u_mw": u_mw,
+                  "f_hv": f_hv, "f_hw": f_hw}
         ghost = None
         if self.predictive is not None:
             ghost = self.predictive.step(t_s, self._view if new_view else None, x_m)
             fields.update(display_fields(ghost))
-        obs = Observation(t_s, self._view, new_view, self._u_m.copy(), master.x_m.copy(), ghost)
-        return obs, {"x_mv": x_m[0], "x_mw": x_m[1]}, fields
+        obs = Observation(t_s, self._view, new_view, u_m.copy(), master.x_m.copy(), ghost)
+        return obs, {"x_mv": x_mv, "x_mw": x_mw}, fields
 
     def actuate(self, command: Sequence[float]) -> dict[str, float]:
         """The master and arm advance one tick with the operator's joint ``command``."""
@@ -293,12 +294,13 @@ class RoverSide:
         """``f_e`` (eq 6, filtered) and the pose: the backward payload and the logged fields."""
         rover = self.rover
         meas = rover.measured
-        f_e = (self._filters[0](self.u_s[0] - meas.v_s),
-               self._filters[1](self.u_s[1] - meas.w_s))
+        v_s, w_s = meas.v_s, meas.w_s
+        f_ev = self._filters[0](self.u_s[0] - v_s)
+        f_ew = self._filters[1](self.u_s[1] - w_s)
         x, y, h = rover.pose
-        payload = {"f_ev": f_e[0], "f_ew": f_e[1], "x": x, "y": y, "heading": h,
-                   "v_s": meas.v_s, "w_s": meas.w_s}
-        return payload, {"t_s": t_s, "f_ev": f_e[0], "f_ew": f_e[1], "x_m": x, "y_m": y,
+        payload = {"f_ev": f_ev, "f_ew": f_ew, "x": x, "y": y, "heading": h,
+                   "v_s": v_s, "w_s": w_s}
+        return payload, {"t_s": t_s, "f_ev": f_ev, "f_ew": f_ew, "x_m": x, "y_m": y,
                          "heading_rad": h}
 
     def receive(self, t_s: float, packets: Sequence[Packet]) -> None:
@@ -310,13 +312,13 @@ class RoverSide:
         """Slave input from the forward estimates (eq 9/9'), clipped, through the watchdog
         given the commands' age ``age_s`` (s); one rover step. Returns the logged fields (state
         before the step)."""
-        rover = self.rover
-        u_s = rover.saturate(slave_input(self.k_s, x_used[0]), slave_input(self.k_s, x_used[1]))
-        u_s = self.u_s = self.watchdog(age_s, u_s)
-        rx = self.link_end.received()
-        fields = {"x_mv_rx": rx[0], "x_mw_rx": rx[1], "x_mv_used": x_used[0],
-                  "x_mw_used": x_used[1], "x_m_age_s": age_s, "u_sv": u_s[0], "u_sw": u_s[1],
+        rover, x_mv, x_mw = self.rover, x_used[0], x_used[1]
+        u_s = rover.saturate(slave_input(self.k_s, x_mv), slave_input(self.k_s, x_mw))
+        u_sv, u_sw = u_s = self.u_s = self.watchdog(age_s, u_s)
+        x_mv_rx, x_mw_rx = self.link_end.received()
+        fields = {"x_mv_rx": x_mv_rx, "x_mw_rx": x_mw_rx, "x_mv_used": x_mv,
+                  "x_mw_used": x_mw, "x_m_age_s": age_s, "u_sv": u_sv, "u_sw": u_sw,
                   "v_s": rover.v_s, "w_s": rover.w_s, "watchdog": float(self.watchdog.active),
                   "wheel_omega": rover.omega.copy(), "wheel_contact": rover.wheel_out.copy()}
-        rover.step(u_s[0], u_s[1], self.dt_s)
+        rover.step(u_sv, u_sw, self.dt_s)
         return fields

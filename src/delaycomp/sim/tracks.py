@@ -125,6 +125,7 @@ class FrictionField:
         self.keys = np.zeros(0, dtype=np.int64)  # sorted tile keys tx * tiles_y + ty
         self.slots = np.zeros(0, dtype=np.int64)  # row of each key's tile in data
         self.data = np.zeros((0, t, t))
+        self._args = (self.meta, self.keys, self.slots, self.data)  # :meth:`args`
         self._last_square = (0.0, 0.0, -math.inf)  # (x, y, half-side) of the last prepare
 
     @property
@@ -141,7 +142,7 @@ class FrictionField:
     def args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(meta, keys, slots, data)``, the first arguments of :func:`phi_lookup` (valid
         until the next :meth:`prepare`)."""
-        return self.meta, self.keys, self.slots, self.data[:len(self.keys)]
+        return self._args
 
     def evaluate(self, x_m: np.ndarray, y_m: np.ndarray, within_m: float = math.inf
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -205,6 +206,7 @@ class FrictionField:
         order = np.argsort(np.concatenate([self.keys, keys]), kind="stable")
         self.keys = np.concatenate([self.keys, keys])[order]
         self.slots = np.concatenate([self.slots, np.arange(n, n + len(tiles))])[order]
+        self._args = (self.meta, self.keys, self.slots, self.data[:len(self.keys)])
 
     def image(self, max_cells: int = 250_000) -> tuple[np.ndarray, np.ndarray, tuple]:
         """The field over the whole raster for plots, on cells coarsened so there are at most

@@ -102,18 +102,15 @@ class ForwardLatencyEstimator:
             return None
         commands = self._commands.columns()
         views = self._views.columns()
-        scores = np.zeros(len(self._lags_s))
-        n_channels = 0
-        for channel in (0, 1):
-            hand = commands[1 + channel]
-            if _std(hand) < _MIN_SPREAD[channel]:
-                continue
-            scores += lag_correlation(commands[0], hand, views[0], views[1 + channel],
-                                      self._lags_s)
-            n_channels += 1
-        if n_channels == 0:
+        moved = [channel for channel in (0, 1)
+                 if _std(commands[1 + channel]) >= _MIN_SPREAD[channel]]
+        if not moved:
             return None
-        scores /= n_channels
+        scores = np.zeros(len(self._lags_s))
+        for r in _lag_correlations(commands[0], [commands[1 + c] for c in moved], views[0],
+                                   [views[1 + c] for c in moved], self._lags_s):
+            scores += r
+        scores /= len(moved)
         best = int(np.argmax(scores))
         return float(self._lags_s[best]) if scores[best] >= _MIN_CORRELATION else None
 
@@ -138,16 +135,25 @@ def lag_correlation(t_hand_s: np.ndarray, hand: np.ndarray, t_shown_s: np.ndarra
         does not reach back far enough). Changes, not levels: a slowly varying command is
         correlated with itself over seconds, its changes are not.
     """
-    out = np.zeros(len(lags_s))
+    return _lag_correlations(t_hand_s, [hand], t_shown_s, [shown], lags_s)[0]
+
+
+def _lag_correlations(t_hand_s, hands, t_shown_s, showns, lags_s) -> list[np.ndarray]:
+    """:func:`lag_correlation` of one or two channels (``hands[i]`` against ``showns[i]``)
+    on the same times, the interpolation's search shared (:func:`_centred_changes`)."""
+    outs = [np.zeros(len(lags_s)) for _ in hands]
     covered = t_shown_s[0] - lags_s >= t_hand_s[0]
-    if not covered.any() or len(shown) < 3:
-        return out
+    if not covered.any() or len(t_shown_s) < 3:
+        return outs
     # Pearson correlation of each row of changes with the shown changes (0 where either is
     # flat), the rows centred in numba, the products in numpy (BLAS)
-    a, a_squares, b = _centred_changes(*(np.asarray(v, dtype=np.float64) for v in (
-        t_hand_s, hand, t_shown_s, shown, lags_s[covered])))
-    _correlations(a @ b, a_squares, b @ b, covered, out)
-    return out
+    two = len(hands) == 2
+    rows = _centred_changes(*(np.asarray(v, dtype=np.float64) for v in (
+        t_hand_s, hands[0], hands[-1], t_shown_s, showns[0], showns[-1], lags_s[covered])), two)
+    for i, out in enumerate(outs):
+        a, a_squares, b = rows[3 * i:3 * i + 3]
+        _correlations(a @ b, a_squares, b @ b, covered, out)
+    return outs
 
 
 @njit(cache=True)
@@ -165,51 +171,69 @@ def _correlations(ab, a_squares, bb, covered, out):
 
 
 @njit(cache=True)
-def _centred_changes(t_hand_s, hand, t_shown_s, shown, lags_s):
-    """``(a, a_squares, b)``: the changes ``np.diff(np.interp(t_shown_s[None, :] - lags_s[:,
-    None], t_hand_s, hand), axis=1)`` each row less its mean, each row's sum of squares, and
-    the changes ``np.diff(shown)`` less their mean, with numpy's own arithmetic (the same
-    bits): its interpolation formula (``slope (x - x_j) + y_j``, ``y_j`` where ``x == x_j``,
-    the end values beyond the ends; ``t_hand_s`` sorted) and its pairwise sums
-    (:func:`_pairwise_sum`)."""
-    n, m = len(t_hand_s), len(t_shown_s)
+def _centred_changes(t_hand_s, hand, hand_2, t_shown_s, shown, shown_2, lags_s, two):
+    """``(a, a_squares, b)`` of ``hand`` and ``shown``, then those of ``hand_2`` and
+    ``shown_2`` if ``two`` (else three empty arrays): the changes ``np.diff(np.interp(
+    t_shown_s[None, :] - lags_s[:, None], t_hand_s, hand), axis=1)`` each row less its mean,
+    each row's sum of squares, and the changes ``np.diff(shown)`` less their mean, with
+    numpy's own arithmetic (the same bits): its interpolation formula (``slope (x - x_j) +
+    y_j``, ``y_j`` where ``x == x_j``, the end values beyond the ends; ``t_hand_s`` sorted)
+    and its pairwise sums (:func:`_pairwise_sum`). The two channels share the search of
+    each ``x_j``."""
+    n, m, n_lags = len(t_hand_s), len(t_shown_s), len(lags_s)
     work = _pairwise_work()
-    b = np.empty(max(m - 1, 0))
-    for i in range(m - 1):
-        b[i] = shown[i + 1] - shown[i]
-    b_mean = (0.0 + _pairwise_sum_with(b, 0, m - 1, 1, work)) / (m - 1)
-    for i in range(m - 1):
-        b[i] -= b_mean
-    out = np.empty((len(lags_s), max(m - 1, 0)))
-    squares = np.empty(max(m - 1, 0))
-    sums = np.empty(len(lags_s))
-    slopes = np.empty(max(n - 1, 0))
+    c = 2 if two else 1
+    b = (_centred_diff(shown, work), _centred_diff(shown_2, work) if two else np.empty(0))
+    out = (np.empty((n_lags, max(m - 1, 0))), np.empty((n_lags if two else 0, max(m - 1, 0))))
+    slopes = np.empty((2, max(n - 1, 0)))
     for j in range(n - 1):
-        slopes[j] = (hand[j + 1] - hand[j]) / (t_hand_s[j + 1] - t_hand_s[j])
-    for k in range(len(lags_s)):
-        j, before = -1, 0.0
+        slopes[0, j] = (hand[j + 1] - hand[j]) / (t_hand_s[j + 1] - t_hand_s[j])
+        if two:
+            slopes[1, j] = (hand_2[j + 1] - hand_2[j]) / (t_hand_s[j + 1] - t_hand_s[j])
+    now, before = np.empty(2), np.empty(2)
+    for k in range(n_lags):
+        j = -1
         for i in range(m):
             x = t_shown_s[i] - lags_s[k]
             while j + 1 < n and t_hand_s[j + 1] <= x:  # j: the last hand time <= x
                 j += 1
             while j >= 0 and t_hand_s[j] > x:
                 j -= 1
-            if j < 0:
-                now = hand[0]
-            elif j >= n - 1 or t_hand_s[j] == x:
-                now = hand[j]
-            else:
-                now = slopes[j] * (x - t_hand_s[j]) + hand[j]
-            if i > 0:
-                out[k, i - 1] = now - before
-            before = now
-        row = out[k]
-        mean = (0.0 + _pairwise_sum_with(row, 0, m - 1, 1, work)) / (m - 1)
-        for i in range(m - 1):
-            row[i] -= mean
-            squares[i] = row[i] * row[i]
-        sums[k] = 0.0 + _pairwise_sum_with(squares, 0, m - 1, 1, work)
-    return out, sums, b
+            for h in range(c):
+                y = hand if h == 0 else hand_2
+                if j < 0:
+                    now[h] = y[0]
+                elif j >= n - 1 or t_hand_s[j] == x:
+                    now[h] = y[j]
+                else:
+                    now[h] = slopes[h, j] * (x - t_hand_s[j]) + y[j]
+                if i > 0:
+                    out[h][k, i - 1] = now[h] - before[h]
+                before[h] = now[h]
+    squares = np.empty(max(m - 1, 0))
+    sums = (np.empty(n_lags), np.empty(n_lags if two else 0))
+    for h in range(c):
+        for k in range(n_lags):
+            row = out[h][k]
+            mean = (0.0 + _pairwise_sum_with(row, 0, m - 1, 1, work)) / (m - 1)
+            for i in range(m - 1):
+                row[i] -= mean
+                squares[i] = row[i] * row[i]
+            sums[h][k] = 0.0 + _pairwise_sum_with(squares, 0, m - 1, 1, work)
+    return out[0], sums[0], b[0], out[1], sums[1], b[1]
+
+
+@njit(cache=True)
+def _centred_diff(shown, work):
+    """``np.diff(shown)`` less its mean (numpy's pairwise sum, :func:`_pairwise_sum_with`)."""
+    m = len(shown)
+    b = np.empty(max(m - 1, 0))
+    for i in range(m - 1):
+        b[i] = shown[i + 1] - shown[i]
+    b_mean = (0.0 + _pairwise_sum_with(b, 0, m - 1, 1, work)) / (m - 1)
+    for i in range(m - 1):
+        b[i] -= b_mean
+    return b
 
 
 @njit(cache=True)

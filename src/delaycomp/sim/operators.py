@@ -267,6 +267,7 @@ class View:
 
 
 
+_NOISE_TICKS = 64  # ticks of the operator's normal draws asked of its generator at once
 _SETTLE_S = 0.5  # after a stop, the operator waits for a view at least this much later, s
 _TURN_TIME_S = 4.0  # duration of an open-loop turn on the spot, s
 _HEADING_SCALE_RAD = 0.45  # heading error that counts like the half width in the speed choice
@@ -367,6 +368,11 @@ class SimulatedOperator:
         #: the track's arrays :func:`_steer` reads
         self._track_arrays = (track.centre_xy_m, track.heading_rad, track.z_m,
                               track.curvature_1pm)
+        #: the generator's normals of ticks to come (drawn :data:`_NOISE_TICKS` ticks at a
+        #: time; kept over :meth:`reset`, so the stream is the one drawn tick by tick; drawn
+        #: anew from a generator put in place of :attr:`rng`)
+        self._noise_rows, self._noise_next = (np.empty((0, 3)), np.empty((0, 2))), 0
+        self._noise_rng = rng
         self.reset()
 
     def reset(self) -> None:
@@ -413,7 +419,8 @@ class SimulatedOperator:
         felt = self._felt
         felt.append(float(u_m[0]))
         felt_loss_mps = max(-felt.popleft(), 0.0) / self.feedback_gain
-        target_v, target_w = self._target(now_s)
+        seen_noise, motor_noise = self._tick_noise()
+        target_v, target_w = self._target(now_s, seen_noise)
         reflex = self.reflex
         if reflex is not None:
             reflex.update(now_s, u_m)
@@ -422,16 +429,27 @@ class SimulatedOperator:
                 target_v = target_w = 0.0
         if target_v > 0.0:
             target_v = max(target_v - self.p.slip_yield * felt_loss_mps, 0.0)
-        noise = self.rng.standard_normal(2)
         out = _hands(self._command, target_v, target_w, self._hand_consts,
-                     self._motor_noise.state, noise)
+                     self._motor_noise.state, motor_noise)
         self.forward_latency.note_command(now_s, self._command)
         return out
 
-    def _target(self, now_s: float) -> tuple[float, float]:
-        """The intent ``(speed m/s, yaw rate rad/s > 0 right)`` before the hands."""
+    def _tick_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """This tick's standard normal draws: three for the observation remnant, then two
+        for the motor remnant, drawn every tick (the stream stays aligned); the generator is
+        asked for :data:`_NOISE_TICKS` ticks' draws at once (the same numbers in the same
+        order)."""
+        i = self._noise_next
+        if i == len(self._noise_rows[0]) or self._noise_rng is not self.rng:
+            rows = self.rng.standard_normal((_NOISE_TICKS, 5))
+            self._noise_rows, i, self._noise_rng = (rows[:, :3], rows[:, 3:]), 0, self.rng
+        self._noise_next = i + 1
+        return self._noise_rows[0][i], self._noise_rows[1][i]
+
+    def _target(self, now_s: float, noise: np.ndarray) -> tuple[float, float]:
+        """The intent ``(speed m/s, yaw rate rad/s > 0 right)`` before the hands, with the
+        tick's three draws of the observation remnant ``noise``."""
         view = self._current_view(now_s)
-        noise = self.rng.standard_normal(3)  # drawn every tick: the stream stays aligned
         if view is None or self.done:
             return 0.0, 0.0
         x, y, heading, latency = self._perceived_pose(now_s, view)

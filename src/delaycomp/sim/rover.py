@@ -364,6 +364,9 @@ def _rover_tick(state, slip_hat, omega_cmd, u_sv, u_sw, noise, dt_s, n_sub, q, p
     _slip_estimate(slip_hat, meas[0], meas[1], dt_s, q, p, state)
 
 
+_NOISE_STEPS = 64  # steps of sensor noise asked of the rover's generator at once
+
+
 @dataclass
 class RoverMeasurement:
     """What the rover's sensors report after a step (paper convention for ``w_s``)."""
@@ -427,6 +430,10 @@ class Rover:
         lim = params.limits
         self._limits = (lim.max_speed_mps, lim.max_yaw_rate_radps)
         self._n_sub: dict[float, int] = {}  # substeps of a step of dt_s, by dt_s
+        # the sensor noise's normal draws of steps to come, asked of the generator
+        # _NOISE_STEPS steps at a time (the same numbers in the same order; kept over reset,
+        # drawn anew from a generator put in place of ``rng``)
+        self._noise, self._noise_next, self._noise_rng = np.empty((0, 2)), 0, rng
 
     def reset(self, x_m: float, y_m: float, heading_rad: float) -> None:
         """Place the rover at rest at a pose."""
@@ -489,14 +496,20 @@ class Rover:
 
         ``u_s`` must be within the safe limits (:meth:`saturate`). One kernel call
         (:func:`_rover_tick`): wheel commands with the FFC, the substeps, the noisy
-        measurement (two normal draws of the rover's generator) and the slip estimate.
+        measurement (two normal draws of the rover's generator a step) and the slip
+        estimate.
         """
         n_sub = self._n_sub.get(dt_s)
         if n_sub is None:
             n_sub = self._n_sub[dt_s] = max(1, round(dt_s * self.params.integration.rate_hz))
-        _rover_tick(self.state, self.slip_hat, self.omega_cmd, u_sv, u_sw,
-                    self.rng.standard_normal(2), dt_s, n_sub, self._q, self._p, *self._tabs,
-                    self._grid, *self._field_args(), self.wheel_out, self._meas)
+        i = self._noise_next
+        if i == len(self._noise) or self._noise_rng is not self.rng:
+            self._noise, i = self.rng.standard_normal((_NOISE_STEPS, 2)), 0
+            self._noise_rng = self.rng
+        self._noise_next = i + 1
+        _rover_tick(self.state, self.slip_hat, self.omega_cmd, u_sv, u_sw, self._noise[i],
+                    dt_s, n_sub, self._q, self._p, *self._tabs, self._grid,
+                    *self._field_args(), self.wheel_out, self._meas)
         self.measured = RoverMeasurement(*self._meas.tolist())
         return self.measured
 

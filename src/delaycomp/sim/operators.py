@@ -429,8 +429,9 @@ class SimulatedOperator:
                 target_v = target_w = 0.0
         if target_v > 0.0:
             target_v = max(target_v - self.p.slip_yield * felt_loss_mps, 0.0)
-        out = _hands(self._command, target_v, target_w, self._hand_consts,
-                     self._motor_noise.state, motor_noise)
+        out = np.empty(2)
+        _hands(self._command, target_v, target_w, self._hand_consts, self._motor_noise.state,
+               motor_noise, out)
         self.forward_latency.note_command(now_s, self._command)
         return out
 
@@ -564,20 +565,20 @@ def _steer(xy, heading_rad, z_m, curvature_1pm, c, x, y, heading, latency, z_hin
 
 
 @njit(cache=True)
-def _hands(command, target_v, target_w, c, motor_noise, noise):
+def _hands(command, target_v, target_w, c, motor_noise, noise, out):
     """The hands after the intent for one tick: ``command`` (the commands ``[x_mv, x_mw]``)
     follows the target through the lag ``c[0]`` within the rate limits ``c[1:3]`` per tick;
-    returns it with the motor remnant (state ``motor_noise``, draws ``noise``) as an array."""
+    ``out`` receives it with the motor remnant (state ``motor_noise``, draws ``noise``).
+    (Written into an array the caller made: a kernel that returns an array pays for making
+    its Python object.)"""
     for i, target in enumerate((target_v, target_w)):
         step = c[0] * (target - command[i])
         step = min(max(step, -c[1 + i]), c[1 + i])
         command[i] += step
-    out = np.empty(2)
     for i in range(2):
         out[i] = command[i] + _remnant_scale(motor_noise, i, command[i]) * noise[i]
     # the speed joint is held at rest when the operator stops, never pushed backwards
     out[0] = max(out[0], 0.0) if command[0] > 0.0 else command[0]
-    return out
 
 
 OPERATOR_MODELS.check = check_operator_model

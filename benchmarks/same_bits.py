@@ -9,7 +9,9 @@ numba") is checked with it: run ``dump`` once with each tree on the path, then `
     python benchmarks/same_bits.py compare /tmp/main.npz /tmp/mine.npz
 
 The episodes: tracks C and D, operators 1 and 5; ideal, delayed 1.25 s, predicted (conv)
-1.25 s, and delayed 1.25 s with the predicted display (16 episodes, about a minute).
+1.25 s, and delayed 1.25 s with the predicted display (16 episodes); then track C, operator 1
+over other links: predicted (conv) at 1.0+-0.25 s, delayed at 1.0+-0.25 s with loss,
+duplicates and reordering, delayed over a measured trace (3 episodes; about a minute in all).
 """
 
 from __future__ import annotations
@@ -37,6 +39,12 @@ def configs() -> dict[str, EpisodeConfig]:
                                                            predictor="conv", **base)
             out[f"{track}-{op}-display"] = EpisodeConfig.make(case="delayed", delay=delay,
                                                               display="predicted", **base)
+    base = {"track": "C", "operator": "1"}
+    for name, case, text in (("uniform-conv", "predicted", "1.0+-0.25"),
+                             ("impaired", "delayed", "1.0+-0.25,loss=0.05,duplicate=0.05,"
+                                                     "reorder_s=0.2"),
+                             ("trace", "delayed", "trace:roundtrip023")):
+        out[f"C-1-{name}"] = EpisodeConfig.make(case=case, delay=parse_delay(text), **base)
     return out
 
 

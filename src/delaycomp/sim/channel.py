@@ -366,11 +366,13 @@ class Link:
         self._seq = 0
         self._pushed = 0  # tie-breaker: equal arrival times leave in sending order
         self._queue_free_s = -math.inf  # in-order links: when the queue's last packet leaves
-        # the spec's numbers for :meth:`send` (the spec is immutable); a fixed delay without
-        # impairments draws nothing: one packet, no random number
-        self._fixed_s = {"none": 0.0, "constant": spec.delay_s}.get(spec.kind)
-        if spec.duplicate or spec.reorder_s or spec.loss:
-            self._fixed_s = None
+        # the spec's numbers for :meth:`send` (the spec is immutable): a link of a synthetic
+        # delay without impairments sends one copy and draws at most the uniform delay
+        self._plain = spec.kind != "trace" and not (spec.duplicate or spec.reorder_s
+                                                    or spec.loss)
+        self._uniform = spec.kind == "uniform"
+        self._delay_s = 0.0 if spec.kind == "none" else spec.delay_s
+        self._jitter_s = spec.jitter_s
         self._in_order = spec.in_order
 
     def reset(self) -> None:
@@ -412,8 +414,12 @@ class Link:
         """
         seq = self._seq
         self._seq = seq + 1
-        if self._fixed_s is not None:  # the loop below for one copy, nothing drawn
-            arrival = t_s + self._fixed_s
+        if self._plain:  # the loop below for one copy, :meth:`_delay` written out
+            if self._uniform:
+                arrival = t_s + (self._delay_s
+                                 + self._jitter_s * (2.0 * self._rng.random() - 1.0))
+            else:
+                arrival = t_s + self._delay_s
             if self._in_order:
                 arrival = max(arrival, self._queue_free_s)
                 self._queue_free_s = arrival

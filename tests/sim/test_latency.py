@@ -139,3 +139,19 @@ def test_histories_keep_the_newest_rows_in_order():
     assert len(grow) == 50 and grow.columns()[0].tolist() == list(map(float, range(50)))
     grow.clear()
     assert len(grow) == 0
+
+
+def test_two_channels_read_together_have_the_bits_of_each_read_alone():
+    from delaycomp.sim.latency import _lag_correlations
+
+    rng = np.random.default_rng(8)
+    lags = np.arange(0.0, 4.05, DT)
+    t_hand = np.arange(300) * DT
+    hands = [_smooth_random(300, 1, 0.05), _smooth_random(300, 2, 0.2)]
+    t_shown = t_hand[60:] + rng.uniform(-0.05, 0.05)
+    shown = [np.interp(t_shown - 1.3, t_hand, h) + 1e-3 * rng.standard_normal(240)
+             for h in hands]
+    both = _lag_correlations(t_hand, hands, t_shown, shown, lags)
+    for h, s, r in zip(hands, shown, both, strict=True):
+        assert r.tobytes() == lag_correlation(t_hand, h, t_shown, s, lags).tobytes()
+        assert r.tobytes() == _numpy_lag_correlation(t_hand, h, t_shown, s, lags).tobytes()

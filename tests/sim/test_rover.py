@@ -285,3 +285,22 @@ def test_the_friction_under_each_wheel_is_read_around_the_rovers_own_position(tm
                                 y + math.sin(h) * ax * a + math.cos(h) * sy * b)
             for ax, sy in ((1, -1), (-1, -1), (1, 1), (-1, 1))]
     np.testing.assert_allclose(rover.phi_rad, want, rtol=1e-12)
+
+
+def test_the_sensor_noise_is_the_generators_stream_step_by_step(track_a):
+    """The measurement's two normal draws a step are the generator's stream in order, across
+    the blocks the rover asks for at once, over a reset, and from a generator put in place."""
+    params = load_rover_params()
+    sigma_v = params.ffc.velocity_noise_mps
+    rover = Rover(params, track_a, np.random.default_rng(5))
+    rover.reset(*track_a.point_at(1.0))
+    stream = np.random.default_rng(5)
+    for k in range(150):  # past two blocks of draws, a reset between them
+        if k == 100:
+            rover.reset(*track_a.point_at(1.0))
+        m = rover.step(*rover.saturate(0.05, 0.0), 0.1)
+        assert m.v_s == pytest.approx(rover.v_s + sigma_v * stream.standard_normal(2)[0],
+                                      abs=1e-15)
+    rover.rng, stream = np.random.default_rng(9), np.random.default_rng(9)
+    m = rover.step(*rover.saturate(0.05, 0.0), 0.1)
+    assert m.v_s == pytest.approx(rover.v_s + sigma_v * stream.standard_normal(2)[0], abs=1e-15)

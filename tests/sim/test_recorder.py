@@ -10,12 +10,12 @@ def _tick(k: int) -> dict:
             "wheel_omega": np.arange(4.0) + k, "wheel_contact": np.full((5, 4), -float(k))}
 
 
-def test_every_tick_lands_in_its_row_past_the_capacity_and_the_write_blocks():
-    n = 2 * Recorder.FLUSH_TICKS + 7  # three blocks, the capacity doubled twice
+def test_every_tick_lands_in_its_row_past_the_capacity():
+    n = 519  # the capacity doubled three times
     rec = Recorder(("t_s", "x_m", "flag"), capacity=100)
     for k in range(n):
         rec.record(_tick(k))
-        if k == 10:  # a look at the log in the middle writes what was gathered
+        if k == 10:  # a look at the log in the middle
             assert rec.columns()["x_m"].tolist() == [j ** 0.5 for j in range(11)]
     assert rec.n == n
     log = rec.columns()

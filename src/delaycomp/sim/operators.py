@@ -267,6 +267,7 @@ class View:
 
 
 
+_NOISE_TICKS = 64  # ticks of the operator's normal draws asked of its generator at once
 _SETTLE_S = 0.5  # after a stop, the operator waits for a view at least this much later, s
 _TURN_TIME_S = 4.0  # duration of an open-loop turn on the spot, s
 _HEADING_SCALE_RAD = 0.45  # heading error that counts like the half width in the speed choice
@@ -364,6 +365,14 @@ class SimulatedOperator:
             track.half_width_m, track.end_z_m + 0.1, track.ds_m])
         self._hand_consts = np.array([self._smooth_a, p.max_speed_change_mps2 * dt_s,
                                       p.max_turn_change_radps2 * dt_s])
+        #: the track's arrays :func:`_steer` reads
+        self._track_arrays = (track.centre_xy_m, track.heading_rad, track.z_m,
+                              track.curvature_1pm)
+        #: the generator's normals of ticks to come (drawn :data:`_NOISE_TICKS` ticks at a
+        #: time; kept over :meth:`reset`, so the stream is the one drawn tick by tick; drawn
+        #: anew from a generator put in place of :attr:`rng`)
+        self._noise_rows, self._noise_next = (np.empty((0, 3)), np.empty((0, 2))), 0
+        self._noise_rng = rng
         self.reset()
 
     def reset(self) -> None:
@@ -392,47 +401,63 @@ class SimulatedOperator:
         self._views.append(view)
 
     def _current_view(self, now_s: float) -> View | None:
-        limit = now_s - self.p.perception_delay_s
-        while self._views and self._views[0].arrival_time_s <= limit + 1e-9:
-            v = self._views.popleft()
-            if self._seen is None or v.send_time_s > self._seen.send_time_s:
-                self._seen = v
-                self.forward_latency.note_view(v.send_time_s, v.arrival_time_s - v.send_time_s,
-                                               v.v_s, v.w_s)
+        views = self._views
+        if views:
+            limit = now_s - self.p.perception_delay_s
+            while views and views[0].arrival_time_s <= limit + 1e-9:
+                v = views.popleft()
+                if self._seen is None or v.send_time_s > self._seen.send_time_s:
+                    self._seen = v
+                    self.forward_latency.note_view(v.send_time_s,
+                                                   v.arrival_time_s - v.send_time_s, v.v_s,
+                                                   v.w_s)
         return self._seen
 
     def decide(self, now_s: float, u_m: np.ndarray) -> np.ndarray:
         """Command for both joints now: ``[x_mv (m/s), x_mw (rad/s, > 0 right)]``, given the
         force the hand feels now (``u_m`` on joints v, w)."""
-        self._felt.append(float(u_m[0]))
-        felt_loss_mps = max(-self._felt.popleft(), 0.0) / self.feedback_gain
-        target_v, target_w = self._target(now_s)
-        if self.reflex is not None:
-            self.reflex.update(now_s, u_m)
-            self.hand.set_grip(self.reflex.grip)
-            if self.reflex.holding:  # stop commanding and wait for the hand to calm
+        felt = self._felt
+        felt.append(float(u_m[0]))
+        felt_loss_mps = max(-felt.popleft(), 0.0) / self.feedback_gain
+        seen_noise, motor_noise = self._tick_noise()
+        target_v, target_w = self._target(now_s, seen_noise)
+        reflex = self.reflex
+        if reflex is not None:
+            reflex.update(now_s, u_m)
+            self.hand.set_grip(reflex.grip)
+            if reflex.holding:  # stop commanding and wait for the hand to calm
                 target_v = target_w = 0.0
         if target_v > 0.0:
             target_v = max(target_v - self.p.slip_yield * felt_loss_mps, 0.0)
-        noise = self.rng.standard_normal(2)
-        out = _hands(self._command, target_v, target_w, self._hand_consts,
-                     self._motor_noise.state, noise)
+        out = np.empty(2)
+        _hands(self._command, target_v, target_w, self._hand_consts, self._motor_noise.state,
+               motor_noise, out)
         self.forward_latency.note_command(now_s, self._command)
         return out
 
-    def _target(self, now_s: float) -> tuple[float, float]:
-        """The intent ``(speed m/s, yaw rate rad/s > 0 right)`` before the hands."""
+    def _tick_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """This tick's standard normal draws: three for the observation remnant, then two
+        for the motor remnant, drawn every tick (the stream stays aligned); the generator is
+        asked for :data:`_NOISE_TICKS` ticks' draws at once (the same numbers in the same
+        order)."""
+        i = self._noise_next
+        if i == len(self._noise_rows[0]) or self._noise_rng is not self.rng:
+            rows = self.rng.standard_normal((_NOISE_TICKS, 5))
+            self._noise_rows, i, self._noise_rng = (rows[:, :3], rows[:, 3:]), 0, self.rng
+        self._noise_next = i + 1
+        return self._noise_rows[0][i], self._noise_rows[1][i]
+
+    def _target(self, now_s: float, noise: np.ndarray) -> tuple[float, float]:
+        """The intent ``(speed m/s, yaw rate rad/s > 0 right)`` before the hands, with the
+        tick's three draws of the observation remnant ``noise``."""
         view = self._current_view(now_s)
-        noise = self.rng.standard_normal(3)  # drawn every tick: the stream stays aligned
         if view is None or self.done:
             return 0.0, 0.0
         x, y, heading, latency = self._perceived_pose(now_s, view)
         self.perceived_latency_s = latency
-        t = self.track
         z, d, theta_near, v, w_ccw, past_end = _steer(
-            t.centre_xy_m, t.heading_rad, t.z_m, t.curvature_1pm, self._steer_consts, x, y,
-            heading, latency, math.nan if self._z_hint is None else self._z_hint, noise,
-            self._seen_noise.state)
+            *self._track_arrays, self._steer_consts, x, y, heading, latency,
+            math.nan if self._z_hint is None else self._z_hint, noise, self._seen_noise.state)
         self._z_hint = z
         if past_end:
             self.done = True
@@ -459,8 +484,9 @@ class SimulatedOperator:
         ahead = p.lead * latency
         yaw_ccw = -view.w_s
         heading = view.heading_rad + yaw_ccw * ahead
-        x = view.x_m + view.v_s * ahead * math.cos(view.heading_rad + 0.5 * yaw_ccw * ahead)
-        y = view.y_m + view.v_s * ahead * math.sin(view.heading_rad + 0.5 * yaw_ccw * ahead)
+        mid = view.heading_rad + 0.5 * yaw_ccw * ahead
+        x = view.x_m + view.v_s * ahead * math.cos(mid)
+        y = view.y_m + view.v_s * ahead * math.sin(mid)
         return x, y, heading, latency
 
     def _move_and_wait(self, now_s: float, view: View, latency: float, d: float,
@@ -539,20 +565,20 @@ def _steer(xy, heading_rad, z_m, curvature_1pm, c, x, y, heading, latency, z_hin
 
 
 @njit(cache=True)
-def _hands(command, target_v, target_w, c, motor_noise, noise):
+def _hands(command, target_v, target_w, c, motor_noise, noise, out):
     """The hands after the intent for one tick: ``command`` (the commands ``[x_mv, x_mw]``)
     follows the target through the lag ``c[0]`` within the rate limits ``c[1:3]`` per tick;
-    returns it with the motor remnant (state ``motor_noise``, draws ``noise``) as an array."""
+    ``out`` receives it with the motor remnant (state ``motor_noise``, draws ``noise``).
+    (Written into an array the caller made: a kernel that returns an array pays for making
+    its Python object.)"""
     for i, target in enumerate((target_v, target_w)):
         step = c[0] * (target - command[i])
         step = min(max(step, -c[1 + i]), c[1 + i])
         command[i] += step
-    out = np.empty(2)
     for i in range(2):
         out[i] = command[i] + _remnant_scale(motor_noise, i, command[i]) * noise[i]
     # the speed joint is held at rest when the operator stops, never pushed backwards
     out[0] = max(out[0], 0.0) if command[0] > 0.0 else command[0]
-    return out
 
 
 OPERATOR_MODELS.check = check_operator_model

@@ -1,5 +1,6 @@
 """Training loop, early stopping, determinism, profiles and checkpoints of learned predictors."""
 
+import contextlib
 import csv
 import hashlib
 import json
@@ -11,6 +12,7 @@ import torch
 
 from delaycomp.config import ConfigError
 from delaycomp.data.datasets import DatasetSpec, SourceSpec, build_dataset, synthetic_logs
+from delaycomp.predict import training
 from delaycomp.predict.training import (
     HISTORY_COLUMNS,
     CheckpointError,
@@ -22,6 +24,7 @@ from delaycomp.predict.training import (
     train,
     write_history,
 )
+from delaycomp.predict.weights import HEADER_FIELDS
 
 torch.set_num_threads(1)
 
@@ -94,9 +97,40 @@ def test_early_stopping_restores_the_best_epoch(dataset):
 
 def test_threads_and_determinism_flags_are_restored(dataset):
     torch.set_num_threads(1)
+    torch.utils.deterministic.fill_uninitialized_memory = True  # torch's default
     train(dataset, "x_mv", profile(epochs=1, threads=2), progress=False)
     assert torch.get_num_threads() == 1
     assert not torch.are_deterministic_algorithms_enabled()
+    assert torch.utils.deterministic.fill_uninitialized_memory
+    with training.torch_state(1):
+        assert torch.are_deterministic_algorithms_enabled()
+        assert not torch.utils.deterministic.fill_uninitialized_memory
+
+
+@pytest.mark.parametrize("physics", ["conv", "own"])
+@pytest.mark.parametrize(("cell", "depth"), [("lstm", 1), ("gru", 1), ("lstm_gru", 2)])
+def test_weights_are_the_same_bits_as_with_uninitialised_memory_filled(dataset, monkeypatch,
+                                                                       cell, depth, physics):
+    """torch_state turns off deterministic mode's NaN fill of fresh tensors: no kernel that
+    training uses reads memory it has not written (else the NaN would change the numbers)."""
+    hyper = TINY.model_copy(update={"depth": depth})
+    settings = profile(epochs=3, lam=0.1, physics=physics)
+    plain = train(dataset, "x_mv", settings, cell=cell, hyperparameters=hyper, progress=False)
+
+    state = training.torch_state
+
+    @contextlib.contextmanager
+    def filling(threads):
+        with state(threads):
+            torch.utils.deterministic.fill_uninitialized_memory = True
+            yield
+
+    monkeypatch.setattr(training, "torch_state", filling)
+    filled = train(dataset, "x_mv", settings, cell=cell, hyperparameters=hyper, progress=False)
+    for name in HISTORY_COLUMNS[:-1]:  # wall time aside
+        assert filled.history[name] == plain.history[name]
+    for key, value in plain.model.state_dict().items():
+        assert torch.equal(filled.model.state_dict()[key], value)
 
 
 def test_metadata_records_the_data_and_physics(dataset, trained):
@@ -117,6 +151,17 @@ def test_checkpoint_round_trip_gives_identical_predictions(tmp_path, dataset, tr
     sha256 = hashlib.sha256(weights.read_bytes()).hexdigest()  # recorded in the JSON
     assert meta == trained.meta.model_copy(update={"weights_sha256": sha256})
     assert torch.equal(predict(model, dataset, meta), predict(trained.model, dataset, meta))
+
+
+def test_the_same_weights_give_the_same_file_bytes(tmp_path, trained):
+    """The header's metadata entries are written in key order (safetensors' own order changes
+    from call to call), so a retrained identical network gives an identical file."""
+    files = [save_checkpoint(tmp_path / f"x_mv_{i}", trained.model, trained.meta)[0].read_bytes()
+             for i in range(5)]
+    assert len(set(files)) == 1
+    size = int.from_bytes(files[0][:8], "little")
+    entries = json.loads(files[0][8:8 + size])["__metadata__"]
+    assert list(entries) == sorted(HEADER_FIELDS)
 
 
 @pytest.mark.parametrize(

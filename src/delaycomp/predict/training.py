@@ -331,16 +331,26 @@ def torch_state(threads: int) -> Iterator[None]:
     Switching deterministic algorithms on and off costs about 0.4 s each way; a caller that
     trains many networks holds this once around them all (the inner ones then change
     nothing).
+
+    Deterministic mode by default also fills every tensor torch allocates uninitialised with
+    NaN (``torch.utils.deterministic.fill_uninitialized_memory``), a guard against kernels that
+    read memory before writing it. The kernels training uses write every element before reading
+    it (the trained weights are the same bits with and without the fill:
+    ``tests/predict/test_training.py``), so the fill only costs time: 10 % of an LSTM's training
+    (the oneDNN LSTM's workspaces); it is off inside this context and restored on exit.
     """
     previous_threads = torch.get_num_threads()
     previous_det = torch.are_deterministic_algorithms_enabled()
+    previous_fill = torch.utils.deterministic.fill_uninitialized_memory
     torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
     try:
         yield
     finally:
         torch.set_num_threads(previous_threads)
         torch.use_deterministic_algorithms(previous_det)
+        torch.utils.deterministic.fill_uninitialized_memory = previous_fill
 
 
 @dataclass(frozen=True)
@@ -570,10 +580,11 @@ def _train_epoch(model: RecurrentPredictorNet, optimiser: torch.optim.Optimizer,
 
 
 def _validate(model: RecurrentPredictorNet, data: _Batch, loss: _Loss) -> tuple[float, float]:
-    """Validation RMSE and physics MSE (normalised units) over all windows."""
+    """Validation RMSE and physics MSE (normalised units) over all windows (no autograd
+    bookkeeping: inference mode)."""
     model.eval()
     sq_err, sq_res = 0.0, 0.0
-    with torch.no_grad():
+    with torch.inference_mode():
         for idx in torch.arange(len(data)).split(1024):
             _, _, phys, pred = _losses(model, data[idx], loss)
             sq_err += float(((pred - data.y[idx]) ** 2).sum())

@@ -59,9 +59,28 @@ def header(meta: Any) -> dict[str, str]:
 def write_weights(path: Path, state: Mapping[str, torch.Tensor], meta: Any) -> str:
     """Write ``state`` with ``meta``'s header to ``path`` (atomically); return the file's
     SHA-256 (hex)."""
-    data = save({k: v.detach().contiguous() for k, v in state.items()}, metadata=header(meta))
+    data = _sorted_metadata(save({k: v.detach().contiguous() for k, v in state.items()},
+                                 metadata=header(meta)))
     atomic_write(path, lambda p: p.write_bytes(data))
     return hashlib.sha256(data).hexdigest()
+
+
+def _sorted_metadata(data: bytes) -> bytes:
+    """The safetensors file ``data`` with its header's ``__metadata__`` entries in key order.
+
+    safetensors writes them in the order of a Rust hash map, which changes from one call to the
+    next, so the same weights gave files of different bytes and SHA-256. The entries are the
+    same strings in another order, so the header keeps its length and the tensors their offsets.
+    """
+    size = int.from_bytes(data[:8], "little")
+    text = data[8:8 + size].decode("utf-8")
+    entries = json.loads(text)["__metadata__"]  # in the file's order
+    compact = {"separators": (",", ":"), "ensure_ascii": False}
+    written = json.dumps(entries, **compact)
+    if written not in text:
+        raise ValueError("safetensors wrote its metadata in a form json does not reproduce")
+    ordered = text.replace(written, json.dumps(dict(sorted(entries.items())), **compact), 1)
+    return data[:8] + ordered.encode("utf-8") + data[8 + size:]
 
 
 def read_weights(path: Path, meta_name: str, meta: Any,

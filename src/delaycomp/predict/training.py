@@ -533,7 +533,9 @@ def _fit(model: RecurrentPredictorNet, train_set: _Batch, val_set: _Batch, loss:
          on_epoch: Callable[[int, float], None] | None) -> _Fit:
     """Adam epochs with early stopping on the validation RMSE; keeps the best state (refuses a
     training whose validation loss was never finite)."""
-    optimiser = torch.optim.Adam(model.parameters(), lr=hyper.learning_rate)
+    # foreach: one call per step for all parameters, the same arithmetic in the same order as
+    # the per-parameter loop (the same bits; docs/startup.md, "Training's cost")
+    optimiser = torch.optim.Adam(model.parameters(), lr=hyper.learning_rate, foreach=True)
     order = torch.Generator().manual_seed(profile.seed)
     fit = _Fit(math.inf, 0, None, {name: [] for name in HISTORY_COLUMNS})
     bar = tqdm(range(1, profile.epochs + 1), desc=desc, unit="epoch", disable=not progress,

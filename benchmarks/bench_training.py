@@ -1,11 +1,11 @@
 """CPU time of training the quick reproduction's networks; do two trees train the same bits?
 
-- ``pool OUT [--dataset DIR] [--jobs 2]``: the 16 networks of the quick reproduction (models
+- ``pool OUT --dataset DIR [--jobs 2]``: the 16 networks of the quick reproduction (models
   ``pilstm``, ``lstm`` with lambda 0, ``gru``, ``lstm_gru`` x the four coupling variables),
   trained as ``delaycomp reproduce`` trains them (``evaluate.reproduce._train_one`` over
   ``map_processes``, one torch thread per process, in reproduce's order) into ``OUT/<model>/``;
   prints the pool's wall time, its CPU time (``workers.cpu_time_s``) and each network's.
-- ``one CELL VARIABLE LAMBDA [--dataset DIR]``: CPU time of ``train`` of one network in this
+- ``one CELL VARIABLE LAMBDA --dataset DIR``: CPU time of ``train`` of one network in this
   process, after torch's one-off start-up (deterministic mode's and Adam's first imports).
 - ``compare A B``: two model folders (e.g. ``OUT/gru`` of two trees): per variable the tensors'
   bytes, the header's entries, the JSON's training outcome (best epoch, epochs run, best
@@ -26,7 +26,6 @@ import sys
 import time
 from pathlib import Path
 
-DATASET = "/work/scratch/repro_final_r3s4/cache/dataset-a781646c4ba7bad0"
 MODELS = [("pilstm", "lstm", None), ("lstm", "lstm", 0.0), ("gru", "gru", None),
           ("lstm_gru", "lstm_gru", None)]  # configs/experiments/quick.toml's [[model]]s
 OUTCOME = ("best_epoch", "epochs_run", "best_val_loss", "architecture", "training",
@@ -107,13 +106,14 @@ def main() -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("pool")
     p.add_argument("out", type=Path)
-    p.add_argument("--dataset", default=DATASET)
+    p.add_argument("--dataset", required=True, help="a dataset folder, e.g. a quick "
+                   "reproduction's OUT/cache/dataset-<key>")
     p.add_argument("--jobs", type=int, default=2)
     o = sub.add_parser("one")
     o.add_argument("cell")
     o.add_argument("variable")
     o.add_argument("lam", type=float)
-    o.add_argument("--dataset", default=DATASET)
+    o.add_argument("--dataset", required=True, help="a dataset folder (as for pool)")
     c = sub.add_parser("compare")
     c.add_argument("a", type=Path)
     c.add_argument("b", type=Path)

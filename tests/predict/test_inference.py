@@ -68,6 +68,36 @@ def test_windows_of_one_episode_share_its_rows():
     np.testing.assert_array_equal(y_single[0], y_shared[1])
 
 
+@pytest.mark.parametrize("cell, sizes, n_episodes", [
+    ("lstm", (32, 2, 32), 16), ("gru", (32, 2, 32), 7), ("lstm_gru", (32, 2, 32), 3),  # quick
+    ("lstm", (118, 2, 162), 5), ("lstm", (174, 3, 92), 4), ("lstm", (151, 2, 188), 3),
+    ("lstm", (207, 4, 75), 6), ("lstm_gru", (151, 2, 188), 2),  # Table I
+])
+def test_an_episode_s_windows_give_the_same_bits_in_a_batch(cell, sizes, n_episodes):
+    """One product per layer for the 50 windows of all episodes: each episode's outputs are
+    those of the episode stepped alone, bit for bit (MKL rounds a row the same whatever the
+    number of rows in the call), at the quick and the Table I sizes."""
+    torch.manual_seed(2)
+    model = RecurrentPredictorNet(dense_units=sizes[0], depth=sizes[1], units=sizes[2],
+                                  cell=cell).eval()
+    network = WindowNetwork(model)
+    rows = np.random.default_rng(2).normal(size=(4, n_episodes, 4)).astype(np.float32)
+    batch, picked = network.zero_state(n_episodes, 50), network.zero_state(n_episodes, 50)
+    alone = [network.zero_state(1, 50) for _ in range(n_episodes)]
+    every = np.arange(n_episodes)
+    for t in range(4):
+        for state in (batch, picked):
+            network.clear(state, every, np.full(n_episodes, t))
+        y_batch = network.step(rows[t], batch)
+        # The output of one window per episode alone: the same bits too.
+        ending = (every + t) % 50
+        np.testing.assert_array_equal(network.step(rows[t], picked, ending),
+                                      y_batch[every, ending])
+        for e, state in enumerate(alone):
+            network.clear(state, np.array([0]), np.array([t]))
+            np.testing.assert_array_equal(y_batch[e], network.step(rows[t, e:e + 1], state)[0])
+
+
 def test_load_network_refuses_a_missing_checkpoint(tmp_path):
     from delaycomp.predict.training import CheckpointError
 

@@ -185,7 +185,10 @@ class CombinationBatch(Wrapper):
 
     Each tick is two numba calls for all episodes around the inner batch's step (the scores
     and weights, then the blend and the estimates kept for scoring), float64 arithmetic in the
-    order of the formulas, each episode's numbers independent of the batch.
+    order of the formulas, each episode's numbers independent of the batch. An inner batch
+    with a ``step_arrays(now_s, rows)`` (:class:`~delaycomp.predict.learned.LearnedBatch`,
+    :class:`~delaycomp.predict.conventional.ConvBatch`) is stepped on the sample rows this
+    step has made already.
 
     Parameters
     ----------
@@ -215,6 +218,8 @@ class CombinationBatch(Wrapper):
         self._last_send = np.full(self.n, -np.inf)
         self._samples = np.empty((self.n, 3))
         self.weight = np.full(self.n, self.params.prior_weight)
+        self._out = np.empty(self.n)
+        self._step_arrays = getattr(inner, "step_arrays", None)
 
     def reset(self, index: int | None = None) -> None:
         self.inner.reset(index)
@@ -233,18 +238,25 @@ class CombinationBatch(Wrapper):
         _score(rows, self._last_send, self._time, self._estimate, self._hold, self._moments,
                self._count, self._prior_mass, self.weight, self.params.memory_s,
                self.params.prior_weight)
-        estimate = np.asarray(self.inner.step(times, samples), dtype=float)
-        out = np.empty(self.n)
+        if self._step_arrays is None:
+            estimate = np.asarray(self.inner.step(times, samples), dtype=float)
+        else:
+            estimate = self._step_arrays(times, rows)
         _remember_and_combine(times, rows, estimate, self.weight, self._time, self._estimate,
-                              self._hold, self._head, out)
-        return out
+                              self._hold, self._head, self._out)
+        return self._out.copy()
 
 
 class CombinedPredictor(Wrapper):
-    """One episode's combination: a :class:`CombinationBatch` of one around a predictor."""
+    """One episode's combination: a :class:`CombinationBatch` of one around a predictor
+    (around the batch of one it steps, ``inner.batch_of_one``, where it has one, as
+    :class:`~delaycomp.predict.learned.LearnedPredictor`: the same numbers, without the
+    per-episode calls in between)."""
 
     def __init__(self, inner: Any, params: CombinationParams | None = None) -> None:
-        self._batch = CombinationBatch(PredictorBatch([inner]), params)
+        batch = getattr(inner, "batch_of_one", None)
+        self._batch = CombinationBatch(PredictorBatch([inner]) if batch is None else batch,
+                                       params)
         self.inner = inner
 
     @property

@@ -271,14 +271,29 @@ def _output(z, w_out, b_out):
     """``h @ w_out + b_out`` of every window, ``h = z[..., l:]``, ``(E, W)``, in a fixed
     order."""
     y = np.empty(z.shape[:2], np.float32)
-    units = w_out.size
     for e in range(z.shape[0]):
         for w in range(z.shape[1]):
-            s = b_out
-            for j in range(units):
-                s += z[e, w, units + j] * w_out[j]
-            y[e, w] = s
+            y[e, w] = _dot_out(z[e, w], w_out, b_out)
     return y
+
+
+@njit(cache=True, error_model="numpy")
+def _output_of(z, w_out, b_out, windows):
+    """:func:`_output` of window ``windows[e]`` of each episode ``e`` alone, ``(E,)``."""
+    y = np.empty(z.shape[0], np.float32)
+    for e in range(z.shape[0]):
+        y[e] = _dot_out(z[e, windows[e]], w_out, b_out)
+    return y
+
+
+@njit(error_model="numpy")
+def _dot_out(z_ew, w_out, b_out):
+    """``h @ w_out + b_out`` of one window's ``z_ew = [x | h]``, summed in ``j`` order."""
+    units = w_out.size
+    s = b_out
+    for j in range(units):
+        s += z_ew[units + j] * w_out[j]
+    return s
 
 
 @njit(cache=True, error_model="numpy")
@@ -350,9 +365,9 @@ class WindowNetwork:
         """``(z, c, gates, views)`` at the start of ``n_windows`` windows of each of
         ``n_episodes`` episodes, float32, layer first: ``z = [x | h]`` ``(depth, E, W,
         2 units)`` (the first layer's ``x`` part unused), ``c`` the LSTM cell states
-        ``(depth, E, W, units)``, ``gates`` scratch ``(depth, E, W, 4 units)``; ``views[i][e]``:
-        torch views of layer ``i``'s product input and output for episode ``e`` (none with one
-        window per episode, whose step runs without torch)."""
+        ``(depth, E, W, units)``, ``gates`` scratch ``(depth, E, W, 4 units)``; ``views[i]``:
+        torch views of layer ``i``'s product input ``(E W, K)`` and output ``(E W, 4 units)``
+        (none with one window per episode, whose step runs without torch)."""
         depth, units = self.architecture.depth, self.architecture.units
         shape = (depth, n_episodes, n_windows)
         z, gates = np.zeros((*shape, 2 * units), _F), np.empty((*shape, 4 * units), _F)
@@ -360,9 +375,9 @@ class WindowNetwork:
         if n_windows > 1:
             import torch
 
-            views = [[(torch.from_numpy(z[i, e, :, units if i == 0 else 0:]),
-                       torch.from_numpy(gates[i, e])) for e in range(n_episodes)]
-                     for i in range(depth)]
+            rows = n_episodes * n_windows
+            views = [(torch.from_numpy(z[i]).view(rows, 2 * units)[:, units if i == 0 else 0:],
+                      torch.from_numpy(gates[i]).view(rows, 4 * units)) for i in range(depth)]
         return z, np.zeros((*shape, units), _F), gates, views
 
     def clear(self, state: tuple, episodes: np.ndarray, windows: np.ndarray) -> None:
@@ -370,13 +385,15 @@ class WindowNetwork:
         starts); integer arrays."""
         _clear(state[0], state[1], episodes, windows)
 
-    def step(self, x: np.ndarray, state: tuple) -> np.ndarray:
+    def step(self, x: np.ndarray, state: tuple, windows: np.ndarray | None = None
+             ) -> np.ndarray:
         """One step of the ``W`` windows of each of ``E`` episodes, ``state`` updated in place.
 
-        Each layer's product runs once per episode, on that episode's ``W`` windows
-        (``torch.mm``, MKL: faster than numpy's OpenBLAS at these sizes). The rounding of a
-        BLAS product depends on the number of rows in the call (not on the data's place in
-        memory), so with the same ``W`` rows per call an episode's numbers are the same
+        Each layer's product runs once for all windows of all episodes (``torch.mm``, MKL:
+        faster than numpy's OpenBLAS at these sizes; one call instead of one per episode,
+        15 % less time at 16 episodes). MKL rounds an episode's rows the same whether they
+        are the product's only rows or some of many (``tests/predict/test_inference.py``
+        checks it at the quick and Table I sizes), so an episode's numbers are the same
         whatever the batch, as :mod:`delaycomp.predict.batch` promises
         (``tests/predict/test_batch.py``).
 
@@ -386,16 +403,20 @@ class WindowNetwork:
             Each episode's normalised feature row, taken by all of its windows.
         state : tuple
             From :meth:`zero_state`.
+        windows : ndarray of int, shape (E,), optional
+            The one window of each episode whose output is wanted.
 
         Returns
         -------
-        ndarray, shape (E, W)
-            Output of each window at this step (normalised), float32.
+        ndarray, shape (E, W), or (E,) with ``windows``
+            Output of each window (or of window ``windows[e]`` of episode ``e``) at this step
+            (normalised), float32.
         """
         z, c, gates, views = state
         if z.shape[2] == 1:  # one window per episode: the whole step in one call, no torch
-            return _single_window_tick(x, *self._dense, self._relu, *self._first,
-                                       *self._stacked, z, c, gates, *self._out)
+            y = _single_window_tick(x, *self._dense, self._relu, *self._first,
+                                    *self._stacked, z, c, gates, *self._out)
+            return y if windows is None else y[:, 0]
         bias = _input_bias(x, *self._dense, self._relu, *self._first)
         import torch
 
@@ -403,10 +424,11 @@ class WindowNetwork:
             torch.set_num_threads(1)
         last = len(self._layers) - 1
         for i, (cells, w, b) in enumerate(self._layers):
-            for z_e, gates_e in views[i]:
-                torch.mm(z_e, w, out=gates_e)
+            torch.mm(views[i][0], w, out=views[i][1])
             cells(gates[i], bias if b is None else b, c[i], z[i], z[min(i + 1, last)], i < last)
-        return _output(z[last], *self._out)
+        if windows is None:
+            return _output(z[last], *self._out)
+        return _output_of(z[last], *self._out, windows)
 
     def __call__(self, windows: np.ndarray) -> np.ndarray:
         """Normalised windows ``(B, n, n_features)`` -> outputs at their last step ``(B,)``."""

@@ -132,10 +132,12 @@ class LearnedBatch:
         # (z, c) of a start from rest, or (None, None): the checkpoint has none.
         self._rest = self._rest_state() if self.meta.warm_up == "rest" else (None, None)
         self._samples, self._x = np.empty((n, 3)), np.empty((n, len(norm.feature_mean)))
+        self._out = np.zeros(n)  # the estimates of the last step
         # Per episode: rows appended since the first sample (+ n - 1 from rest), whether it
         # appends one this tick, and the network's outputs not yet returned (a ring of
         # horizon + 1, with the count of outputs pushed into it).
         self._rows, self._active = np.zeros(n, np.int64), np.zeros(n, np.bool_)
+        self._ending = np.zeros(n, np.int64)  # per episode: the slot whose window ends now
         self._pending = np.zeros((n, self.meta.horizon + 1))
         self._pushed = np.zeros(n, np.int64)
         self.warm = np.zeros(n, dtype=bool)
@@ -155,17 +157,21 @@ class LearnedBatch:
 
     def step(self, now_s: np.ndarray, samples: Sequence[Sample | None]) -> np.ndarray:
         times = check_step_inputs(self.n, now_s, samples)
-        samples = sample_arrays(samples, self._samples)
-        out = self._conv.step_arrays(times, samples).copy()
+        return self.step_arrays(times, sample_arrays(samples, self._samples)).copy()
+
+    def step_arrays(self, now_s: np.ndarray, samples: np.ndarray) -> np.ndarray:
+        """:meth:`step` on ``now_s`` ``(n,)`` and the samples as
+        :func:`~delaycomp.predict.batch.sample_arrays` gives them; returns the estimates in an
+        array the next step overwrites."""
+        conv = self._conv.step_arrays(now_s, samples)
         z, c = self._state[:2]
-        if not _start_rows(samples, self._conv.features, self._scales, self._slots,
-                           self.meta.window, *self._rest, z, c, self._rows, self._active,
-                           self._x):
-            return out
-        y = self.network.step(self._x, self._state)
-        _emit(y, self._active, self._rows, self._slots, self.meta.window, self._scales,
-              self._pending, self._pushed, out, self.warm)
-        return out
+        if _start_rows(samples, conv, self._conv.features, self._scales, self._slots,
+                       self.meta.window, *self._rest, z, c, self._rows, self._active, self._x,
+                       self._ending, self._out):
+            y = self.network.step(self._x, self._state, self._ending)
+            _emit(y, self._active, self._rows, self._slots, self.meta.window, self._scales,
+                  self._pending, self._pushed, self._out, self.warm)
+        return self._out
 
     def _rest_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The state of one episode's slots after ``n - 1`` rows of zero features (the system
@@ -191,14 +197,18 @@ _REST_STATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @njit(cache=True)
-def _start_rows(samples, features, scales, slots, window, rest_z, rest_c, z, c, rows, active, x):
-    """Before the network step: per episode, whether it appends a row this tick (``active``:
+def _start_rows(samples, conv, features, scales, slots, window, rest_z, rest_c, z, c, rows,
+                active, x, ending, out):
+    """Before the network step: per episode, the conventional estimate ``conv`` into ``out``
+    (the estimate until the network's replaces it), whether it appends a row this tick (``active``:
     from its first sample on, repeated samples included, as in the data), a start from rest
     (``rest_z`` is None: the checkpoint has none), the clearing of the slot whose window
-    starts with this row, and the normalised row ``x``. Returns whether any episode is active.
+    starts with this row, the slot whose window ends with it (``ending``) and the normalised
+    row ``x``. Returns whether any episode is active.
     """
     any_active = False
     for i in range(rows.size):
+        out[i] = conv[i]
         present = samples[i, 2] >= 0
         if rest_z is not None:
             if rows[i] == 0 and present and samples[i, 2] < REST_START_PACKETS:
@@ -209,6 +219,7 @@ def _start_rows(samples, features, scales, slots, window, rest_z, rest_c, z, c, 
         if active[i] and (slots == window or rows[i] == 0):
             z[:, i, rows[i] % slots, z.shape[3] - c.shape[3]:] = 0.0
             c[:, i, rows[i] % slots] = 0.0
+        ending[i] = (rows[i] + 1) % slots
         for j in range(x.shape[1]):
             x[i, j] = (features[i, j] - scales[0, j]) / scales[1, j]
     return any_active
@@ -217,7 +228,7 @@ def _start_rows(samples, features, scales, slots, window, rest_z, rest_c, z, c, 
 @njit(cache=True)
 def _emit(y, active, rows, slots, window, scales, pending, pushed, out, warm):
     """After the network step: each active episode's row count advanced, the output of its
-    window that ended now (once it is full) denormalised and queued, and the output queued
+    window that ended now (``y``, once it is full) denormalised and queued, and the output queued
     ``horizon`` rows ago (the ring ``pending`` holds ``horizon + 1``) put into ``out``."""
     ring = pending.shape[1]
     for i in range(rows.size):
@@ -226,7 +237,7 @@ def _emit(y, active, rows, slots, window, scales, pending, pushed, out, warm):
         rows[i] += 1
         if rows[i] < window:
             continue
-        pending[i, pushed[i] % ring] = np.float64(y[i, rows[i] % slots]) * scales[2, 1] \
+        pending[i, pushed[i] % ring] = np.float64(y[i]) * scales[2, 1] \
             + scales[2, 0]
         pushed[i] += 1
         if pushed[i] >= ring:
@@ -249,6 +260,13 @@ class LearnedPredictor:
                  inference: str = "window") -> None:
         self._batch = LearnedBatch(variable, 1, models, cell=cell, inference=inference)
         self.variable, self.meta = variable, self._batch.meta
+        self._now = np.zeros(1)
+
+    @property
+    def batch_of_one(self) -> LearnedBatch:
+        """The :class:`LearnedBatch` of one this predictor steps (a wrapper of batches, such
+        as :class:`~delaycomp.predict.combination.CombinedPredictor`, steps it directly)."""
+        return self._batch
 
     @property
     def warm(self) -> bool:
@@ -258,7 +276,9 @@ class LearnedPredictor:
         self._batch.reset()
 
     def step(self, now_s: float, sample: Sample | None) -> float:
-        return float(self._batch.step(np.array([now_s]), (sample,))[0])
+        batch = self._batch
+        self._now[0] = now_s
+        return float(batch.step_arrays(self._now, sample_arrays((sample,), batch._samples))[0])
 
 
 def _needs_models(name: str, variable: str, models: str | Path | None) -> str | Path:

@@ -59,7 +59,14 @@ network's step of the 50 windows of one episode, quick sizes 32/2/32;
   ``(50, 64) @ (64, 128)``: 20 and 46 us against 15 and 24 us;
 - this module: about 0.085 ms per step (0.04 ms of products, 0.026 ms of gates, the rest
   fixed costs of the calls); the four networks of one tick 0.34 ms against ONNX Runtime's
-  0.70 ms (docs/benchmarks.md).
+  0.70 ms (docs/benchmarks.md);
+- for ``E`` episodes, one product per layer over all ``50 E`` windows against one per
+  episode (``E`` calls of 50 rows): the same bits (every real shape, ``E`` up to 64), 15 %
+  less time at ``E = 16`` (``torch.bmm`` on the same rows: 3 %); the gate loops fused into
+  one pass per window (bias, sigmoids, cell): slower (1.15 times) and not the same bits;
+- the four networks' steps are nearly all arithmetic now: of a lock-step tick of 16
+  episodes (docs/benchmarks.md, "Learned predictors in the closed loop") about 55 % is the
+  products and 30 % the gates, both near what one core does.
 """
 
 from __future__ import annotations
@@ -366,19 +373,22 @@ class WindowNetwork:
         ``n_episodes`` episodes, float32, layer first: ``z = [x | h]`` ``(depth, E, W,
         2 units)`` (the first layer's ``x`` part unused), ``c`` the LSTM cell states
         ``(depth, E, W, units)``, ``gates`` scratch ``(depth, E, W, 4 units)``; ``views[i]``:
-        torch views of layer ``i``'s product input ``(E W, K)`` and output ``(E W, 4 units)``
-        (none with one window per episode, whose step runs without torch)."""
+        torch views of layer ``i``'s product input ``(E W, K)`` and output ``(E W, 4 units)``,
+        then its cells' arrays (gates, ``c``, ``z``, the next layer's ``z``, whether there is
+        one), made once (none with one window per episode, whose step runs without torch)."""
         depth, units = self.architecture.depth, self.architecture.units
         shape = (depth, n_episodes, n_windows)
         z, gates = np.zeros((*shape, 2 * units), _F), np.empty((*shape, 4 * units), _F)
-        views = []
+        c, views = np.zeros((*shape, units), _F), []
         if n_windows > 1:
             import torch
 
             rows = n_episodes * n_windows
             views = [(torch.from_numpy(z[i]).view(rows, 2 * units)[:, units if i == 0 else 0:],
-                      torch.from_numpy(gates[i]).view(rows, 4 * units)) for i in range(depth)]
-        return z, np.zeros((*shape, units), _F), gates, views
+                      torch.from_numpy(gates[i]).view(rows, 4 * units),
+                      gates[i], c[i], z[i], z[min(i + 1, depth - 1)], i + 1 < depth)
+                     for i in range(depth)]
+        return z, c, gates, views
 
     def clear(self, state: tuple, episodes: np.ndarray, windows: np.ndarray) -> None:
         """Window ``windows[i]`` of episode ``episodes[i]`` back to the zero state (it
@@ -422,13 +432,13 @@ class WindowNetwork:
 
         if torch.get_num_threads() != 1:  # see "One thread" in the module docstring
             torch.set_num_threads(1)
-        last = len(self._layers) - 1
-        for i, (cells, w, b) in enumerate(self._layers):
-            torch.mm(views[i][0], w, out=views[i][1])
-            cells(gates[i], bias if b is None else b, c[i], z[i], z[min(i + 1, last)], i < last)
+        for (cells, w, b), (product_in, product_out, g, c_i, z_i, z_next, has_next) in zip(
+                self._layers, views, strict=True):
+            torch.mm(product_in, w, out=product_out)
+            cells(g, bias if b is None else b, c_i, z_i, z_next, has_next)
         if windows is None:
-            return _output(z[last], *self._out)
-        return _output_of(z[last], *self._out, windows)
+            return _output(z[-1], *self._out)
+        return _output_of(z[-1], *self._out, windows)
 
     def __call__(self, windows: np.ndarray) -> np.ndarray:
         """Normalised windows ``(B, n, n_features)`` -> outputs at their last step ``(B,)``."""

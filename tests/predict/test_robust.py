@@ -54,3 +54,17 @@ def test_batch_equals_one_episode_each(models):
 def test_models_are_required():
     with pytest.raises(ValueError, match="needs models=DIR"):
         make_predictor("robust-pilstm", "x_mv")
+
+
+def test_the_combination_of_one_steps_the_learned_batch_with_the_same_numbers(models):
+    # CombinedPredictor steps the LearnedPredictor's batch of one directly (its step_arrays);
+    # the same numbers as through the per-episode predictor (PredictorBatch, its step).
+    from delaycomp.predict.batch import PredictorBatch
+    from delaycomp.predict.combination import CombinationBatch
+    from tests.predict.test_batch import TICKS, run_both, sample_streams
+
+    through = CombinationBatch(PredictorBatch([LearnedPredictor("f_ev", models)]))
+    direct = CombinedPredictor(LearnedPredictor("f_ev", models))
+    assert direct._batch.inner is direct.inner.batch_of_one
+    got, want, _ = run_both(through, [direct], sample_streams(3, 1, TICKS), resets=[(40, 0)])
+    np.testing.assert_array_equal(got, want)

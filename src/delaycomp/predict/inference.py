@@ -64,9 +64,9 @@ network's step of the 50 windows of one episode, quick sizes 32/2/32;
   episode (``E`` calls of 50 rows): the same bits (every real shape, ``E`` up to 64), 15 %
   less time at ``E = 16`` (``torch.bmm`` on the same rows: 3 %); the gate loops fused into
   one pass per window (bias, sigmoids, cell): slower (1.15 times) and not the same bits;
-- the four networks' steps are nearly all arithmetic now: of a lock-step tick of 16
-  episodes (docs/benchmarks.md, "Learned predictors in the closed loop") about 55 % is the
-  products and 30 % the gates, both near what one core does.
+- a step is nearly all arithmetic now: of one network's step for 16 episodes (quick sizes,
+  0.51 ms) 47 % is the products and 42 % the gates, both near what one core does
+  (docs/benchmarks.md, "Learned predictors in the closed loop").
 """
 
 from __future__ import annotations
